@@ -1,0 +1,15 @@
+# The paper's IFFL data: 100 trajectories x 100 samples, random x0, one constant input each.
+defaults:
+  - step_inputs_schema
+  - _self_
+
+generator:
+  _target_: ssprog.data.generators.step_inputs
+  n_trajectories: 100
+  n_steps: 100
+  x0_low: 0.0
+  x0_high: 10.0
+  substeps: 1
+n_val: 10
+n_test: 50
+batch_size: 128

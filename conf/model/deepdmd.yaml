@@ -1,0 +1,19 @@
+# Additive deepDMD with control (K_xu = 0); n_states / n_inputs come from the system.
+defaults:
+  - deepdmd_schema
+  - _self_
+
+_target_: ssprog.models.deepdmd.DeepKoopman
+n_states: ???
+n_inputs: ???
+n_lift_x: 20
+n_lift_u: 10
+width: 64
+depth: 2
+activation: elu
+input_constant: true
+mixed: none
+horizon: 30
+multistep_weight: 1.0
+lambda1: 0.0
+lambda2: 0.0

@@ -1,0 +1,17 @@
+# Maximise the steady state of one state over the system's input box.
+defaults:
+  - program_schema
+  - _self_
+
+objective: state
+target: x3
+sense: max
+n_grid: 11
+n_best: 3
+max_spectral_radius: 1.0
+verify:
+  tol: 1e-9
+  max_time: 1000.0
+  true_grid: 41
+  n_refine: 3
+  n_random: 10

@@ -1,0 +1,26 @@
+# The paper's incoherent feed-forward loop (5 states, 2 inducer inputs).
+defaults:
+  - system_schema
+  - _self_
+
+_target_: ssprog.systems.iffl.IFFL
+params:
+  k0: 1.0
+  k1: 1.0
+  k2: 0.5
+  k3: 0.5
+  k4: 2.0
+  k5: 1.0
+  Kd1: 1.0
+  Kd2: 1.0
+  Kd3: 1.0
+  Kd4: 5.0
+  delta0: 0.5
+  delta1: 1.0
+  delta2: 0.5
+  delta3: 1.0
+  delta4: 1.0
+input_low: [0.0, 0.0]
+input_high: [10.0, 10.0]
+dt: 0.2
+x0: [0.0, 0.0, 0.0, 0.0, 0.0]

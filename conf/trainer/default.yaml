@@ -1,0 +1,14 @@
+defaults:
+  - trainer_schema
+  - _self_
+
+max_epochs: 100
+max_time: null
+accelerator: auto
+devices: 1
+gradient_clip_val: null
+check_val_every_n_epoch: 1
+log_every_n_steps: 10
+enable_progress_bar: true
+early_stopping_patience: 30
+deterministic: true

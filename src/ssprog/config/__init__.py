@@ -1,0 +1,1 @@
+"""Structured-config schemas and validation for the Hydra config tree in ``conf/``."""

@@ -1,0 +1,100 @@
+"""Checks that need the system or cross-field knowledge; every error names its key."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+from ssprog.programming.objectives import Objective, Ratio, TargetPoint, TargetState
+from ssprog.systems.base import System
+
+
+class ConfigError(ValueError):
+    """An invalid configuration value; the message starts with the key."""
+
+
+def _require(ok: bool, key: str, msg: str) -> None:
+    if not ok:
+        raise ConfigError(f"{key}: {msg}")
+
+
+def _state(system: System, target, key: str) -> int:
+    try:
+        return system.state_index(target)
+    except ValueError as err:
+        raise ConfigError(f"{key}: {err}") from err
+
+
+def build_objective(program: DictConfig, system: System) -> Objective:
+    """The `Objective` described by the ``program`` group."""
+    kind = program.objective
+    if kind == "state":
+        i = _state(system, program.target, "program.target")
+        return TargetState(i, program.sense, name=system.state_names[i])
+    if kind == "ratio":
+        _require(program.denominator is not None, "program.denominator", "needed for a ratio")
+        return Ratio(_state(system, program.target, "program.target"),
+                     _state(system, program.denominator, "program.denominator"), program.sense)
+    if kind == "target_point":
+        _require(program.target_states is not None and program.target_values is not None,
+                 "program.target_states", "target_point needs target_states and target_values")
+        idx = [_state(system, s, "program.target_states") for s in program.target_states]
+        _require(len(idx) == len(program.target_values), "program.target_values",
+                 "must have one value per entry of program.target_states")
+        return TargetPoint(idx, list(program.target_values))
+    raise ConfigError(f"program.objective: unknown {kind!r} (known: state, ratio, target_point)")
+
+
+@dataclass
+class Validated:
+    """What validation built on the way (cheap objects only)."""
+
+    system: System
+    objective: Objective
+
+
+def validate(cfg: DictConfig) -> Validated:
+    """Validate the composed config before any work; raise `ConfigError` naming the key."""
+    try:
+        system = instantiate(cfg.system, _convert_="all")
+    except Exception as err:  # hydra wraps constructor errors
+        cause = err.__cause__ or err
+        msg = str(cause).splitlines()[0]
+        raise ConfigError(msg if msg.startswith("system.") else f"system: {msg}") from err
+    _require(isinstance(system, System), "system._target_", "is not an ssprog System")
+    d = cfg.dataset
+    gen = d.generator
+    if "n_trajectories" in gen:
+        _require(gen.n_trajectories >= 1, "dataset.generator.n_trajectories",
+                 f"must be >= 1, got {gen.n_trajectories}")
+        _require(d.n_val >= 0 and d.n_test >= 1, "dataset.n_test",
+                 f"need n_val >= 0 and n_test >= 1, got {d.n_val}, {d.n_test}")
+        _require(gen.n_trajectories - d.n_val - d.n_test >= 1, "dataset.n_test",
+                 f"n_val={d.n_val} + n_test={d.n_test} leave no training trajectory out of "
+                 f"{gen.n_trajectories}")
+    if "n_steps" in gen:
+        _require(gen.n_steps >= 2, "dataset.generator.n_steps", f"must be >= 2, got {gen.n_steps}")
+        if "horizon" in cfg.model:
+            _require(cfg.model.horizon <= gen.n_steps - 1, "model.horizon",
+                     f"{cfg.model.horizon} is longer than the trajectories "
+                     f"({gen.n_steps - 1} transitions)")
+    _require(d.batch_size >= 1, "dataset.batch_size", f"must be >= 1, got {d.batch_size}")
+    if "horizon" in cfg.model:
+        _require(cfg.model.horizon >= 1, "model.horizon", "must be >= 1")
+    if cfg.optimizer is not None and "lr" in cfg.optimizer:
+        _require(cfg.optimizer.lr > 0, "optimizer.lr", f"must be > 0, got {cfg.optimizer.lr}")
+    _require(cfg.trainer.max_epochs >= 1, "trainer.max_epochs", "must be >= 1")
+    v = cfg.program.verify
+    _require(v.tol > 0, "program.verify.tol", f"must be > 0, got {v.tol}")
+    _require(v.max_time > 0, "program.verify.max_time", f"must be > 0, got {v.max_time}")
+    _require(v.true_grid >= 2, "program.verify.true_grid", "must be >= 2")
+    _require(v.n_random >= 0, "program.verify.n_random", "must be >= 0")
+    _require(cfg.program.n_grid >= 1, "program.n_grid", "must be >= 1")
+    _require(cfg.program.sense in ("max", "min"), "program.sense",
+             f"must be 'max' or 'min', got {cfg.program.sense!r}")
+    if system.x0 is None:
+        raise ConfigError("system.x0: a common initial state is needed for verification")
+    OmegaConf.resolve(cfg)
+    return Validated(system=system, objective=build_objective(cfg.program, system))

@@ -1,0 +1,143 @@
+"""deepDMD with control: state-inclusive neural observables and jointly learned Kx, Ku (, Kxu)."""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+from torch import nn
+
+from ssprog.data.trajectories import Standardizer
+from ssprog.models.koopman import MIXED_FORMS, KoopmanModel, mixed_features
+
+ACTIVATIONS = {"relu": nn.ReLU, "elu": nn.ELU, "tanh": nn.Tanh, "gelu": nn.GELU,
+               "silu": nn.SiLU, "softplus": nn.Softplus}
+
+
+def dense(n_in: int, n_out: int, width: int, depth: int, activation: str) -> nn.Sequential:
+    """A dense network with ``depth`` hidden layers of ``width`` units."""
+    if activation not in ACTIVATIONS:
+        raise ValueError(f"model.activation: unknown {activation!r} (known: {list(ACTIVATIONS)})")
+    layers: list[nn.Module] = []
+    for i in range(depth):
+        layers += [nn.Linear(n_in if i == 0 else width, width), ACTIVATIONS[activation]()]
+    layers.append(nn.Linear(width if depth else n_in, n_out))
+    return nn.Sequential(*layers)
+
+
+class DeepKoopman(nn.Module):
+    """Neural observables psi_x(z) = [z; phi_x(z)], psi_u(v) = [v; phi_u(v) (; 1)] and the
+    Koopman blocks Kx, Ku (and Kxu for mixed forms), with the paper's loss plus an optional
+    multi-step state-prediction term."""
+
+    def __init__(
+        self,
+        n_states: int,
+        n_inputs: int,
+        n_lift_x: int = 20,
+        n_lift_u: int = 10,
+        width: int = 64,
+        depth: int = 2,
+        activation: str = "elu",
+        input_constant: bool = True,
+        mixed: str = "none",
+        n_lift_xu: int = 10,
+        horizon: int = 30,
+        multistep_weight: float = 1.0,
+        lambda1: float = 0.0,
+        lambda2: float = 0.0,
+    ) -> None:
+        super().__init__()
+        if mixed not in MIXED_FORMS:
+            raise ValueError(f"model.mixed: unknown form {mixed!r} (known: {MIXED_FORMS})")
+        if horizon < 1:
+            raise ValueError(f"model.horizon must be >= 1, got {horizon}")
+        self.n_states, self.n_inputs = n_states, n_inputs
+        self.mixed, self.horizon = mixed, horizon
+        self.multistep_weight, self.lambda1, self.lambda2 = multistep_weight, lambda1, lambda2
+        self.input_constant = input_constant
+        self.phi_x = dense(n_states, n_lift_x, width, depth, activation) if n_lift_x else None
+        self.phi_u = dense(n_inputs, n_lift_u, width, depth, activation) if n_lift_u else None
+        self.nl = n_states + n_lift_x
+        self.ml = n_inputs + n_lift_u + int(input_constant)
+        self.Kx = nn.Parameter(torch.eye(self.nl) * 0.9 + 0.01 * torch.randn(self.nl, self.nl))
+        self.Ku = nn.Parameter(0.01 * torch.randn(self.nl, self.ml))
+        self.phi_xu = None
+        if mixed == "none":
+            self.Kxu = None
+        else:
+            if mixed == "full":
+                self.phi_xu = dense(n_states + n_inputs, n_lift_xu, width, depth, activation)
+                n_mixed = n_lift_xu
+            else:
+                n_mixed = self.nl * self.ml
+            self.Kxu = nn.Parameter(torch.zeros(self.nl, n_mixed))
+
+    def psi_x(self, z: torch.Tensor) -> torch.Tensor:
+        """State-inclusive state observables."""
+        return z if self.phi_x is None else torch.cat([z, self.phi_x(z)], dim=-1)
+
+    def psi_u(self, v: torch.Tensor) -> torch.Tensor:
+        """Input-inclusive input observables."""
+        parts = [v] if self.phi_u is None else [v, self.phi_u(v)]
+        if self.input_constant:
+            parts.append(torch.ones_like(v[..., :1]))
+        return torch.cat(parts, dim=-1)
+
+    def psi_xu(self, z: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+        """Mixed observables of the ``full`` form."""
+        return self.phi_xu(torch.cat([z, v], dim=-1))
+
+    def step(self, psi: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+        """One lifted step psi+ = Kx psi + Kxu psi_xu + Ku psi_u(v)."""
+        pu = self.psi_u(v)
+        out = psi @ self.Kx.T + pu @ self.Ku.T
+        if self.mixed == "full":
+            out = out + self.psi_xu(psi[..., : self.n_states], v) @ self.Kxu.T
+        elif self.mixed != "none":
+            out = out + mixed_features(self.mixed, psi, pu) @ self.Kxu.T
+        return out
+
+    def rollout(self, z0: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+        """Predicted scaled states (B, T, n) for steps 1..T from z0 (B, n) under v (B, T, m)."""
+        psi = self.psi_x(z0)
+        out = []
+        for k in range(v.shape[1]):
+            psi = self.step(psi, v[:, k])
+            out.append(psi[..., : self.n_states])
+        return torch.stack(out, dim=1)
+
+    def loss(self, z: torch.Tensor, v: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Loss terms on windows z (B, H + 1, n), v (B, H, m) of scaled data."""
+        psi = self.psi_x(z)
+        pred = self.step(psi[:, :-1], v)
+        one_step = (psi[:, 1:] - pred).pow(2).mean()
+        terms = {"one_step": one_step}
+        total = one_step
+        if self.multistep_weight > 0:
+            h = min(self.horizon, v.shape[1])
+            multi = (self.rollout(z[:, 0], v[:, :h]) - z[:, 1 : h + 1]).pow(2).mean()
+            terms["multistep"] = multi
+            total = total + self.multistep_weight * multi
+        if self.lambda1 > 0:
+            mats = [self.Kx, self.Ku] + ([self.Kxu] if self.Kxu is not None else [])
+            total = total + self.lambda1 * sum(torch.linalg.matrix_norm(k, ord=2) for k in mats)
+        if self.lambda2 > 0:
+            nets = [p for name, p in self.named_parameters() if name.startswith("phi")]
+            total = total + self.lambda2 * sum(p.abs().sum() for p in nets)
+        terms["loss"] = total
+        return terms
+
+    def to_koopman(self, x_scaler: Standardizer, u_scaler: Standardizer) -> KoopmanModel:
+        """A float64 `KoopmanModel` copy of this network (detached from training)."""
+        net = copy.deepcopy(self).double().eval()
+        for p in net.parameters():
+            p.requires_grad_(False)
+        return KoopmanModel(
+            Kx=net.Kx.detach().clone(), Ku=net.Ku.detach().clone(),
+            Kxu=None if net.Kxu is None else net.Kxu.detach().clone(),
+            lift_x=net.psi_x, lift_u=net.psi_u,
+            lift_xu=net.psi_xu if self.mixed == "full" else None,
+            x_scaler=x_scaler, u_scaler=u_scaler, n_states=self.n_states,
+            n_inputs=self.n_inputs, mixed=self.mixed, info={"estimator": "deepdmd"},
+        )

@@ -1,0 +1,82 @@
+"""Figures of a run: prediction vs truth, target under u*, steady-state landscapes, spectrum."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
+
+
+def prediction_figure(t: np.ndarray, true: np.ndarray, pred: np.ndarray,
+                      state_names: Sequence[str], title: str = "") -> Figure:
+    """Paper Fig. 1: multi-step prediction (dashed) against the true trajectory (dotted)."""
+    fig, ax = plt.subplots(figsize=(7, 4.2), constrained_layout=True)
+    for i, name in enumerate(state_names):
+        (line,) = ax.plot(t, true[:, i], ":", lw=2.2, label=f"{name} true")
+        ax.plot(t, pred[:, i], "--", color=line.get_color(), lw=1.5, label=f"{name} predicted")
+    ax.set(xlabel="time", ylabel="state", title=title or "multi-step prediction vs truth")
+    ax.legend(ncol=2, fontsize=7, frameon=False)
+    return fig
+
+
+def target_response_figure(t: np.ndarray, star: np.ndarray, others: np.ndarray,
+                           target_name: str, u_star: np.ndarray) -> Figure:
+    """Paper Fig. 2: the target over time under u* (black dashed) and under random inputs."""
+    fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
+    for k, y in enumerate(others):
+        ax.plot(t, y, color="0.6", lw=1, label="random inputs" if k == 0 else None)
+    ax.plot(t, star, "k--", lw=2.2, label=f"u* = {np.round(u_star, 3).tolist()}")
+    ax.set(xlabel="time", ylabel=target_name, title=f"true {target_name} under u* and random u")
+    ax.legend(frameon=False)
+    return fig
+
+
+def landscape_figure(grid_u: np.ndarray, true_j: np.ndarray, pred_j: np.ndarray,
+                     u_star: np.ndarray, u_opt: np.ndarray, input_names: Sequence[str],
+                     label: str) -> Figure:
+    """True and model-predicted steady-state objective over the first two inputs."""
+    n = int(round(np.sqrt(len(grid_u))))
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.2), constrained_layout=True, sharey=True)
+    finite = np.concatenate([true_j[np.isfinite(true_j)], pred_j[np.isfinite(pred_j)]])
+    levels = np.linspace(finite.min(), finite.max(), 30) if finite.size else 30
+    for ax, values, name in zip(axes, (true_j, pred_j), ("true ODE", "Koopman model"),
+                                strict=True):
+        cs = ax.contourf(grid_u[:, 0].reshape(n, n), grid_u[:, 1].reshape(n, n),
+                         values.reshape(n, n), levels=levels, cmap="viridis")
+        ax.plot(*u_opt[:2], "w*", ms=16, mec="k", label="true optimum")
+        ax.plot(*u_star[:2], "rX", ms=11, mec="k", label="u* (model)")
+        ax.set(xlabel=input_names[0], title=f"{label}: {name}")
+    axes[0].set_ylabel(input_names[1])
+    axes[0].legend(loc="best", fontsize=8)
+    fig.colorbar(cs, ax=axes, label=label)
+    return fig
+
+
+def eigenvalue_figure(eig: np.ndarray) -> Figure:
+    """Eigenvalues of Kx with the unit circle."""
+    fig, ax = plt.subplots(figsize=(4.6, 4.6), constrained_layout=True)
+    th = np.linspace(0, 2 * np.pi, 400)
+    ax.plot(np.cos(th), np.sin(th), "k-", lw=0.8)
+    ax.scatter(eig.real, eig.imag, s=22, c="C3", zorder=3)
+    ax.axhline(0, color="0.8", lw=0.5)
+    ax.axvline(0, color="0.8", lw=0.5)
+    ax.set(xlabel="Re", ylabel="Im", aspect="equal",
+           title=f"eigenvalues of Kx (rho = {np.abs(eig).max():.4f})")
+    return fig
+
+
+def training_curves_figure(history: dict[str, list[tuple[int, float]]]) -> Figure:
+    """Logged training / validation metrics against step."""
+    fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
+    for name, pts in sorted(history.items()):
+        if pts:
+            steps, vals = zip(*pts, strict=True)
+            ax.semilogy(steps, vals, label=name)
+    ax.set(xlabel="step", title="training curves")
+    ax.legend(fontsize=7, frameon=False)
+    return fig

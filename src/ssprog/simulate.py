@@ -1,0 +1,119 @@
+"""Fixed-step RK4 integration of a `System`, vectorised over all trajectories at once."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from ssprog.systems.base import System
+
+InputSignal = np.ndarray | Callable[[float], np.ndarray]
+
+
+def _input_at(u: InputSignal, k: int, t: float) -> np.ndarray:
+    """Input at sample step ``k`` / time ``t``: constant (N, m), per-step (N, T, m), or u(t)."""
+    if callable(u):
+        return np.asarray(u(t), float)
+    return u[:, k] if u.ndim == 3 else u
+
+
+def rk4(
+    system: System,
+    x0: np.ndarray,
+    u: InputSignal,
+    n_steps: int,
+    dt: float | None = None,
+    substeps: int = 1,
+) -> np.ndarray:
+    """Integrate ``system`` from ``x0`` (N, n) for ``n_steps`` samples of length ``dt``.
+
+    ``u`` is a constant input (N, m) or (m,), a zero-order-hold sequence (N, n_steps, m), or a
+    callable ``u(t) -> (N, m)`` evaluated inside each RK4 stage (time-varying inputs). Each
+    sample interval is split into ``substeps`` RK4 steps. Returns states (N, n_steps + 1, n)
+    in float64.
+    """
+    dt = system.dt if dt is None else float(dt)
+    if dt <= 0:
+        raise ValueError(f"dt must be > 0, got {dt}")
+    if n_steps < 0 or substeps < 1:
+        raise ValueError(f"need n_steps >= 0 and substeps >= 1, got {n_steps}, {substeps}")
+    x = np.atleast_2d(np.asarray(x0, dtype=np.float64)).copy()
+    if not callable(u):
+        u = np.asarray(u, dtype=np.float64)
+        if u.ndim == 1:
+            u = np.broadcast_to(u, (x.shape[0], u.shape[0]))
+        if u.ndim == 3 and u.shape[1] < n_steps:
+            raise ValueError(f"input sequence has {u.shape[1]} steps, need {n_steps}")
+    h = dt / substeps
+    out = np.empty((x.shape[0], n_steps + 1, x.shape[1]))
+    out[:, 0] = x
+    f = system.rhs
+    for k in range(n_steps):
+        for s in range(substeps):
+            t = k * dt + s * h
+            if callable(u):
+                u1, u2, u3 = _input_at(u, k, t), _input_at(u, k, t + h / 2), _input_at(u, k, t + h)
+            else:
+                u1 = u2 = u3 = _input_at(u, k, t)
+            k1 = f(x, u1)
+            k2 = f(x + h / 2 * k1, u2)
+            k3 = f(x + h / 2 * k2, u2)
+            k4 = f(x + h * k3, u3)
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        out[:, k + 1] = x
+    return out
+
+
+@dataclass
+class SteadyStateResult:
+    """Outcome of simulating constant inputs until the state stops changing."""
+
+    x: np.ndarray  # final states (N, n)
+    reached: np.ndarray  # bool (N,): step-to-step change fell below tolerance
+    physical: np.ndarray  # bool (N,): stayed finite and non-negative
+    n_steps: int  # sample steps simulated
+    trajectory: np.ndarray | None = None  # (N, T + 1, n) when requested
+
+
+def simulate_to_steady_state(
+    system: System,
+    x0: np.ndarray,
+    u: np.ndarray,
+    tol: float = 1e-8,
+    max_time: float = 500.0,
+    chunk_steps: int = 200,
+    substeps: int = 1,
+    keep_trajectory: bool = False,
+) -> SteadyStateResult:
+    """Simulate constant inputs ``u`` (N, m) from ``x0`` (N, n) or (n,) until steady state.
+
+    Steady state is reached when the relative step-to-step change
+    ``max|x_{k+1} - x_k| / (1 + max|x_k|)`` divided by dt falls below ``tol``.
+    Simulation stops after ``max_time`` time units if it is not reached.
+    """
+    u = np.atleast_2d(np.asarray(u, float))
+    x = np.broadcast_to(np.asarray(x0, float), (u.shape[0], system.n_states)).copy()
+    max_steps = int(np.ceil(max_time / system.dt))
+    reached = np.zeros(u.shape[0], bool)
+    physical = np.ones(u.shape[0], bool)
+    pieces = [x[:, None]] if keep_trajectory else []
+    done = 0
+    with np.errstate(over="ignore", invalid="ignore"):
+        while done < max_steps:
+            steps = min(chunk_steps, max_steps - done)
+            traj = rk4(system, x, u, steps, substeps=substeps)
+            done += steps
+            physical &= np.all(system.is_physical(traj), axis=1)
+            last = np.abs(traj[:, -1] - traj[:, -2]).max(axis=-1)
+            scale = 1.0 + np.abs(traj[:, -1]).max(axis=-1)
+            reached = np.isfinite(last) & (last / scale / system.dt < tol)
+            x = traj[:, -1]
+            if keep_trajectory:
+                pieces.append(traj[:, 1:])
+            if np.all(reached | ~physical):
+                break
+    trajectory = np.concatenate(pieces, axis=1) if keep_trajectory else None
+    return SteadyStateResult(x=x, reached=reached, physical=physical, n_steps=done,
+                             trajectory=trajectory)

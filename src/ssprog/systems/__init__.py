@@ -1,0 +1,6 @@
+"""Controlled ODE systems: right-hand sides, dimensions, input boxes, names and parameters."""
+
+from ssprog.systems.base import System
+from ssprog.systems.iffl import IFFL
+
+__all__ = ["System", "IFFL"]

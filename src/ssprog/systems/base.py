@@ -1,0 +1,104 @@
+"""The `System` base class: a controlled ODE dx/dt = f(x, u) with named states and inputs."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+
+class System(ABC):
+    """A controlled nonlinear ODE with named states, named inputs, parameters and an input box.
+
+    Subclasses set ``state_names``, ``input_names`` and ``default_params`` and implement
+    :meth:`rhs`, vectorised over leading batch dimensions.
+    """
+
+    name: str = "system"
+    state_names: tuple[str, ...] = ()
+    input_names: tuple[str, ...] = ()
+    default_params: Mapping[str, float] = {}
+
+    def __init__(
+        self,
+        params: Mapping[str, float] | None = None,
+        input_low: Sequence[float] | float = 0.0,
+        input_high: Sequence[float] | float = 1.0,
+        dt: float = 0.1,
+        x0: Sequence[float] | None = None,
+    ) -> None:
+        given = dict(params or {})
+        unknown = sorted(set(given) - set(self.default_params))
+        if unknown:
+            raise ValueError(
+                f"system.params.{unknown[0]}: unknown parameter for system '{self.name}' "
+                f"(known: {', '.join(self.default_params)})"
+            )
+        self.params: dict[str, float] = {**self.default_params, **given}
+        for key, value in self.params.items():
+            if not np.isfinite(float(value)):
+                raise ValueError(f"system.params.{key}: must be a finite number, got {value!r}")
+            self.params[key] = float(value)
+        self.input_low = np.broadcast_to(np.asarray(input_low, float), (self.n_inputs,)).copy()
+        self.input_high = np.broadcast_to(np.asarray(input_high, float), (self.n_inputs,)).copy()
+        for j in range(self.n_inputs):
+            if not self.input_low[j] <= self.input_high[j]:
+                raise ValueError(
+                    f"system.input_low[{j}]={self.input_low[j]} is above "
+                    f"system.input_high[{j}]={self.input_high[j]}"
+                )
+        if not dt > 0:
+            raise ValueError(f"system.dt: must be > 0, got {dt}")
+        self.dt = float(dt)
+        self.x0 = None if x0 is None else np.asarray(x0, float)
+        if self.x0 is not None and self.x0.shape != (self.n_states,):
+            raise ValueError(
+                f"system.x0: expected {self.n_states} values, got shape {self.x0.shape}"
+            )
+
+    @property
+    def n_states(self) -> int:
+        """State dimension n."""
+        return len(self.state_names)
+
+    @property
+    def n_inputs(self) -> int:
+        """Input dimension m."""
+        return len(self.input_names)
+
+    @property
+    def input_bounds(self) -> list[tuple[float, float]]:
+        """The input box as a list of (low, high) pairs, as scipy.optimize expects."""
+        return list(zip(self.input_low.tolist(), self.input_high.tolist(), strict=True))
+
+    @abstractmethod
+    def rhs(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """dx/dt for states ``x`` (..., n) under inputs ``u`` (..., m)."""
+
+    def state_index(self, target: str | int) -> int:
+        """Index of a state given by name (``"x3"``) or integer index; errors name the target."""
+        if isinstance(target, (int, np.integer)) and not isinstance(target, bool):
+            if 0 <= int(target) < self.n_states:
+                return int(target)
+        elif isinstance(target, str):
+            if target in self.state_names:
+                return self.state_names.index(target)
+            if target.lstrip("-").isdigit():
+                return self.state_index(int(target))
+        raise ValueError(
+            f"unknown target state {target!r} for system '{self.name}' "
+            f"(states: {', '.join(self.state_names)})"
+        )
+
+    def conservation_laws(self) -> np.ndarray | None:
+        """Rows c with c @ f(x, u) == 0 for all x, u (conserved totals), or None."""
+        return None
+
+    def is_physical(self, x: np.ndarray) -> np.ndarray:
+        """Whether states are finite and non-negative (concentrations), per batch element."""
+        x = np.asarray(x)
+        return np.all(np.isfinite(x), axis=-1) & np.all(x >= -1e-9, axis=-1)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(n={self.n_states}, m={self.n_inputs}, dt={self.dt})"

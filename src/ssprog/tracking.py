@@ -1,0 +1,124 @@
+"""MLflow tracking at the edge: store resolution, experiment creation, run lifecycle."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import threading
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+import mlflow
+from mlflow.tracking import MlflowClient
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM from a scheduler, handled like Ctrl-C."""
+
+
+def resolve_tracking_uri(uri: str | None) -> str:
+    """Config value, else $MLFLOW_TRACKING_URI, else sqlite:///<cwd>/mlflow.db (absolute)."""
+    uri = uri or os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{Path.cwd() / 'mlflow.db'}"
+    if uri.startswith("sqlite:///") and not uri.startswith("sqlite:////"):
+        rel = uri[len("sqlite:///"):]
+        uri = f"sqlite:///{Path(rel).resolve()}"
+    if "://" not in uri:
+        raise ValueError(
+            f"tracking.tracking_uri: {uri!r} is not a URI (use sqlite:///ABS/PATH/mlflow.db "
+            "or http://host:port; MLflow no longer accepts a file store)")
+    return uri
+
+
+def default_artifact_location(uri: str) -> str | None:
+    """For a sqlite store: ``mlartifacts/`` beside the database file; servers choose their own."""
+    if uri.startswith("sqlite:///"):
+        return (Path(uri[len("sqlite:///"):]).parent / "mlartifacts").resolve().as_uri()
+    return None
+
+
+def ensure_experiment(uri: str, name: str, artifact_location: str | None = None) -> str:
+    """Create the store and the experiment if needed (before any job starts); return its id.
+
+    Raises `ConnectionError` naming the URI when the store cannot be reached.
+    """
+    if uri.startswith(("http://", "https://")):
+        os.environ.setdefault("MLFLOW_HTTP_REQUEST_MAX_RETRIES", "0")
+        os.environ.setdefault("MLFLOW_HTTP_REQUEST_TIMEOUT", "10")
+    client = MlflowClient(tracking_uri=uri)
+    try:
+        exp = client.get_experiment_by_name(name)
+        if exp is not None:
+            return exp.experiment_id
+        loc = artifact_location or default_artifact_location(uri)
+        try:
+            return client.create_experiment(name, artifact_location=loc)
+        except mlflow.exceptions.MlflowException:
+            exp = client.get_experiment_by_name(name)  # created concurrently
+            if exp is None:
+                raise
+            return exp.experiment_id
+    except mlflow.exceptions.MlflowException as err:
+        raise ConnectionError(f"tracking.tracking_uri: cannot use MLflow store {uri!r}: "
+                              f"{str(err).splitlines()[0]}") from err
+    except Exception as err:  # connection refused, bad path, ...
+        raise ConnectionError(f"tracking.tracking_uri: cannot reach MLflow store {uri!r}: "
+                              f"{type(err).__name__}: {str(err).splitlines()[0]}") from err
+
+
+def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested mapping -> {"a.b.c": value}."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            out.update(flatten(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        raise Terminated(f"terminated by signal {signum}")
+
+    old = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+@contextlib.contextmanager
+def tracked_run(experiment_id: str, run_name: str | None = None, run_id: str | None = None,
+                parent_run_id: str | None = None,
+                tags: Mapping[str, str] | None = None) -> Iterator[mlflow.ActiveRun]:
+    """An MLflow run that ends FINISHED, FAILED (error text in tags) or KILLED (Ctrl-C /
+    SIGTERM); never left RUNNING. ``run_id`` continues an existing run."""
+    while mlflow.active_run() is not None:  # a reused worker process may hold a stale run
+        mlflow.end_run("KILLED")
+    all_tags = dict(tags or {})
+    if parent_run_id:
+        all_tags["mlflow.parentRunId"] = parent_run_id
+    run = mlflow.start_run(run_id=run_id, experiment_id=None if run_id else experiment_id,
+                           run_name=None if run_id else run_name, tags=all_tags)
+    try:
+        with _sigterm_as_interrupt():
+            yield run
+    except KeyboardInterrupt as err:
+        mlflow.set_tag("error", f"interrupted: {err or 'KeyboardInterrupt'}")
+        mlflow.end_run("KILLED")
+        raise
+    except BaseException as err:
+        mlflow.set_tags({"error": f"{type(err).__name__}: {err}"[:5000],
+                         "error_type": type(err).__name__})
+        mlflow.end_run("FAILED")
+        raise
+    else:
+        mlflow.end_run("FINISHED")

@@ -1,0 +1,1 @@
+"""Training deep Koopman models with Lightning."""

@@ -1,0 +1,61 @@
+"""LightningModule wrapping a `DeepKoopman` network: loss, multi-step validation, optimiser."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import lightning as L
+import torch
+
+from ssprog.data.trajectories import Standardizer
+from ssprog.models.deepdmd import DeepKoopman
+
+
+class TrainingDiverged(RuntimeError):
+    """The loss or the predictions became NaN / inf."""
+
+
+class KoopmanLitModule(L.LightningModule):
+    """Trains ``net`` on scaled windows; validates by 99-step relative error in physical units."""
+
+    def __init__(self, net: DeepKoopman, optimizer: Callable, x_scaler: Standardizer,
+                 scheduler: Callable | None = None, monitor: str = "val_multistep_rel_err"):
+        super().__init__()
+        self.net, self.optimizer_factory, self.scheduler_factory = net, optimizer, scheduler
+        self.x_scaler, self.monitor = x_scaler, monitor
+
+    def training_step(self, batch, batch_idx: int) -> torch.Tensor:
+        z, v = batch
+        terms = self.net.loss(z, v)
+        if not torch.isfinite(terms["loss"]):
+            raise TrainingDiverged(
+                f"non-finite training loss at epoch {self.current_epoch} (step {self.global_step})"
+            )
+        self.log_dict({f"train_{k}": t for k, t in terms.items()}, on_step=False,
+                      on_epoch=True, prog_bar=False, batch_size=z.shape[0])
+        return terms["loss"]
+
+    def multistep_error(self, z: torch.Tensor, v: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        """Mean over trajectories of ||X_pred - X||_F / ||X||_F, physical units, all steps."""
+        pred = self.x_scaler.inverse(self.net.rollout(z[:, 0], v))
+        pred = torch.cat([x[:, :1], pred], dim=1)
+        err = torch.linalg.vector_norm(pred - x, dim=(1, 2)) / torch.linalg.vector_norm(x, dim=(1, 2))
+        return err.mean()
+
+    def validation_step(self, batch, batch_idx: int) -> None:
+        err = self.multistep_error(*batch)
+        if not torch.isfinite(err):
+            err = torch.tensor(float("inf"))
+        self.log("val_multistep_rel_err", err, prog_bar=True, batch_size=batch[0].shape[0])
+
+    def test_step(self, batch, batch_idx: int) -> None:
+        self.log("test_multistep_rel_err_f32", self.multistep_error(*batch),
+                 batch_size=batch[0].shape[0])
+
+    def configure_optimizers(self):
+        opt = self.optimizer_factory(params=self.parameters())
+        if self.scheduler_factory is None:
+            return opt
+        sched = self.scheduler_factory(optimizer=opt)
+        return {"optimizer": opt,
+                "lr_scheduler": {"scheduler": sched, "monitor": self.monitor, "interval": "epoch"}}
