@@ -1,0 +1,34 @@
+"""Shared fixtures: composing the real config tree, a throw-away MLflow store."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.core.global_hydra import GlobalHydra
+
+from ssprog.cli import CONF_DIR
+
+torch.set_num_threads(1)
+os.environ.setdefault("MLFLOW_ENABLE_ASYNC_LOGGING", "false")
+
+
+def compose_config(overrides: list[str] | None = None):
+    """Compose ``conf/config.yaml`` with overrides, as the ``ssprog`` app would."""
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        return compose(config_name="config", overrides=list(overrides or []))
+
+
+@pytest.fixture
+def store(tmp_path):
+    """A fresh sqlite MLflow store URI in a temporary directory."""
+    return f"sqlite:///{tmp_path / 'mlflow.db'}"
+
+
+@pytest.fixture
+def tiny(store):
+    """Overrides for a seconds-long job logging to the temporary store."""
+    return ["experiment=tiny", f"tracking.tracking_uri={store}", "torch_threads=1"]
