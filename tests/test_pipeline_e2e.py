@@ -44,8 +44,9 @@ def test_tiny_run_logs_everything(tiny, store, tmp_path):
     local = mlflow.artifacts.download_artifacts(run_id=run.info.run_id,
                                                 artifact_path="programming.json",
                                                 tracking_uri=store, dst_path=str(tmp_path))
-    prog = json.load(open(local))
-    assert PROGRAMMING_KEYS <= set(prog)
+    with open(local) as fh:
+        prog = json.load(fh)
+    assert set(prog) >= PROGRAMMING_KEYS
     assert prog["status"] == "ok" and len(prog["u_star"]) == 2
     assert prog["regret"] >= -1e-6 and abs(prog["regret"] - m["regret"]) < 1e-12
     # the logged MLflow model loads back and predicts 99 steps from an initial state

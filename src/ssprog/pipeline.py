@@ -33,8 +33,12 @@ from ssprog.tracking import (
     resolve_tracking_uri,
     tracked_run,
 )
-from ssprog.verification import NoSteadyState, steady_state_or_raise, true_optimum, \
-    true_steady_state
+from ssprog.verification import (
+    NoSteadyState,
+    steady_state_or_raise,
+    true_optimum,
+    true_steady_state,
+)
 
 log = logging.getLogger("ssprog")
 
@@ -46,13 +50,6 @@ def reset_global_state(seed: int, threads: int | None) -> None:
         torch.set_num_threads(threads)
     while mlflow.active_run() is not None:
         mlflow.end_run("KILLED")
-
-
-def _fill_sizes(cfg: DictConfig, v: Validated) -> None:
-    """mbrl-lib style: sizes left as ??? are filled from the system's shapes."""
-    for key, value in (("n_states", v.system.n_states), ("n_inputs", v.system.n_inputs)):
-        if key in cfg.model.keys() and OmegaConf.is_missing(cfg.model, key):
-            cfg.model[key] = value
 
 
 def _log_fig(fig, name: str, outdir: Path) -> None:
@@ -71,7 +68,6 @@ def _metric_history(uri: str, run_id: str, names: list[str]) -> dict[str, list[t
 def run_job(cfg: DictConfig) -> float:
     """Run one configured job; returns the test multi-step error (for sweeps)."""
     v = validate(cfg)
-    _fill_sizes(cfg, v)
     reset_global_state(cfg.seed, cfg.torch_threads)
     uri = resolve_tracking_uri(cfg.tracking.tracking_uri)
     exp_id = ensure_experiment(uri, cfg.tracking.experiment_name,
@@ -143,9 +139,9 @@ def _run_stages(cfg: DictConfig, v: Validated, uri: str, run_id: str, out: Path)
     metrics.update({k: val for k, val in val_metrics.items() if k == "val_final_multistep_rel_err"})
     mlflow.log_metrics(metrics)
     tgrid = np.arange(test.X.shape[1]) * system.dt
+    err0 = np.linalg.norm(pred[0] - test.X[0]) / np.linalg.norm(test.X[0])
     _log_fig(plotting.prediction_figure(tgrid, test.X[0], pred[0], system.state_names,
-                                        f"test trajectory 0: rel. error "
-                                        f"{np.linalg.norm(pred[0] - test.X[0]) / np.linalg.norm(test.X[0]):.3%}"),
+                                        f"test trajectory 0: relative error {err0:.3%}"),
              "prediction_vs_truth.png", out)
     _log_fig(plotting.eigenvalue_figure(model.eigenvalues()), "eigenvalues.png", out)
 

@@ -34,7 +34,8 @@ def true_steady_state(system: System, u: np.ndarray, x0: np.ndarray, tol: float 
                 r = system.rhs(x, ui)
                 return r if C is None else np.concatenate([r, C @ x - totals])
             sol = least_squares(residual, res.x[i], xtol=1e-15, ftol=1e-15, gtol=1e-15)
-            if sol.success and np.max(np.abs(sol.x - res.x[i])) < 1e-4 * (1 + np.abs(res.x[i]).max()):
+            close = np.max(np.abs(sol.x - res.x[i])) < 1e-4 * (1 + np.abs(res.x[i]).max())
+            if sol.success and close:
                 res.x[i] = sol.x
     return res
 

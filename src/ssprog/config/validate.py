@@ -56,7 +56,9 @@ class Validated:
 
 
 def validate(cfg: DictConfig) -> Validated:
-    """Validate the composed config before any work; raise `ConfigError` naming the key."""
+    """Validate the composed config before any work; raise `ConfigError` naming the key.
+
+    Also fills the model sizes left as ``???`` from the system's dimensions."""
     try:
         system = instantiate(cfg.system, _convert_="all")
     except Exception as err:  # hydra wraps constructor errors
@@ -94,6 +96,10 @@ def validate(cfg: DictConfig) -> Validated:
     _require(cfg.program.n_grid >= 1, "program.n_grid", "must be >= 1")
     _require(cfg.program.sense in ("max", "min"), "program.sense",
              f"must be 'max' or 'min', got {cfg.program.sense!r}")
+    for key, value in (("n_states", system.n_states), ("n_inputs", system.n_inputs)):
+        # `in` on a DictConfig is False for ??? values, hence keys()
+        if key in cfg.model.keys() and OmegaConf.is_missing(cfg.model, key):  # noqa: SIM118
+            cfg.model[key] = value  # mbrl-lib style: sizes left as ??? come from the system
     if system.x0 is None:
         raise ConfigError("system.x0: a common initial state is needed for verification")
     OmegaConf.resolve(cfg)

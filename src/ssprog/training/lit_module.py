@@ -39,8 +39,8 @@ class KoopmanLitModule(L.LightningModule):
         """Mean over trajectories of ||X_pred - X||_F / ||X||_F, physical units, all steps."""
         pred = self.x_scaler.inverse(self.net.rollout(z[:, 0], v))
         pred = torch.cat([x[:, :1], pred], dim=1)
-        err = torch.linalg.vector_norm(pred - x, dim=(1, 2)) / torch.linalg.vector_norm(x, dim=(1, 2))
-        return err.mean()
+        norm = torch.linalg.vector_norm
+        return (norm(pred - x, dim=(1, 2)) / norm(x, dim=(1, 2))).mean()
 
     def validation_step(self, batch, batch_idx: int) -> None:
         err = self.multistep_error(*batch)
