@@ -31,12 +31,14 @@ def rk4(
 
     ``u`` is a constant input (N, m) or (m,), a zero-order-hold sequence (N, n_steps, m), or a
     callable ``u(t) -> (N, m)`` evaluated inside each RK4 stage (time-varying inputs). Each
-    sample interval is split into ``substeps`` RK4 steps. Returns states (N, n_steps + 1, n)
-    in float64.
+    sample interval is split into ``substeps`` RK4 steps, more where the system sets a
+    ``max_step`` (stiff systems). Returns states (N, n_steps + 1, n) in float64.
     """
     dt = system.dt if dt is None else float(dt)
     if dt <= 0:
         raise ValueError(f"dt must be > 0, got {dt}")
+    if getattr(system, "max_step", None):
+        substeps = max(substeps, int(np.ceil(dt / system.max_step - 1e-9)))
     if n_steps < 0 or substeps < 1:
         raise ValueError(f"need n_steps >= 0 and substeps >= 1, got {n_steps}, {substeps}")
     x = np.atleast_2d(np.asarray(x0, dtype=np.float64)).copy()

@@ -20,6 +20,7 @@ class SystemConfig:
     input_high: list[float] = MISSING
     dt: float = MISSING
     x0: list[float] | None = None  # common initial state for verification and figures
+    max_step: float | None = None  # largest RK4 step (stiff systems split each dt)
 
 
 @dataclass
@@ -31,7 +32,7 @@ class StepInputsConfig:
     n_steps: int = 100
     x0_low: Any = 0.0
     x0_high: Any = 10.0
-    substeps: int = 1
+    substeps: int = 2
 
 
 @dataclass

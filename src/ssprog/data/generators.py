@@ -25,7 +25,7 @@ def step_inputs(
     n_steps: int = 100,
     x0_low: float | Sequence[float] = 0.0,
     x0_high: float | Sequence[float] = 10.0,
-    substeps: int = 1,
+    substeps: int = 2,
     seed: int = 0,
 ) -> TrajectoryData:
     """Trajectories from random initial states, each under its own random constant input.

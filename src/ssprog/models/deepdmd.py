@@ -94,8 +94,11 @@ class DeepKoopman(nn.Module):
         out = psi @ self.Kx.T + pu @ self.Ku.T
         if self.mixed == "full":
             out = out + self.psi_xu(psi[..., : self.n_states], v) @ self.Kxu.T
-        elif self.mixed != "none":
-            out = out + mixed_features(self.mixed, psi, pu) @ self.Kxu.T
+        elif self.mixed == "sep_xu":  # M_x on the re-lifted state (implicit steady state)
+            out = out + mixed_features("sep_xu", self.psi_x(psi[..., : self.n_states]),
+                                       pu) @ self.Kxu.T
+        elif self.mixed == "sep_ux":
+            out = out + mixed_features("sep_ux", psi, pu) @ self.Kxu.T
         return out
 
     def rollout(self, z0: torch.Tensor, v: torch.Tensor) -> torch.Tensor:

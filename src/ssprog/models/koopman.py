@@ -63,9 +63,12 @@ class KoopmanModel:
 
     def psi_xu(self, psi_x: torch.Tensor, psi_u: torch.Tensor, z: torch.Tensor,
                v: torch.Tensor) -> torch.Tensor:
-        """Mixed observables for this model's form."""
+        """Mixed observables for this model's form: ``sep_ux`` uses the propagated psi_x,
+        ``sep_xu`` re-lifts the state part z (so its steady state is implicit in x_e)."""
         if self.mixed == "full":
             return self.lift_xu(z, v)
+        if self.mixed == "sep_xu":
+            return mixed_features("sep_xu", self.lift_x(z), psi_u)
         return mixed_features(self.mixed, psi_x, psi_u)
 
     def step(self, psi_x: torch.Tensor, v: torch.Tensor) -> torch.Tensor:

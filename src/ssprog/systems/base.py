@@ -27,6 +27,7 @@ class System(ABC):
         input_high: Sequence[float] | float = 1.0,
         dt: float = 0.1,
         x0: Sequence[float] | None = None,
+        max_step: float | None = None,
     ) -> None:
         given = dict(params or {})
         unknown = sorted(set(given) - set(self.default_params))
@@ -51,6 +52,9 @@ class System(ABC):
         if not dt > 0:
             raise ValueError(f"system.dt: must be > 0, got {dt}")
         self.dt = float(dt)
+        if max_step is not None and not max_step > 0:
+            raise ValueError(f"system.max_step: must be > 0 or null, got {max_step}")
+        self.max_step = None if max_step is None else float(max_step)  # RK4 stability limit
         self.x0 = None if x0 is None else np.asarray(x0, float)
         if self.x0 is not None and self.x0.shape != (self.n_states,):
             raise ValueError(
