@@ -1,0 +1,100 @@
+"""Equilibria of a `System` on a conservation class {x : C x = C x0}.
+
+Along conserved directions the Jacobian of f has zero eigenvalues, so an equilibrium is at best
+hyperbolic *on its class*. `solve_on_class` finds a root of f(., u) with the totals of x0 held
+fixed (least squares on [f(x, u); C x - C x0], x >= 0) and `class_spectrum` gives the
+eigenvalues of the Jacobian restricted to the class (N^T J N, N an orthonormal basis of ker C).
+`attracting_equilibria` accepts a root as the steady state reached from x0 only when it is
+physical, solves f = 0 to tolerance, is attracting on the class (all restricted eigenvalues with
+negative real part) and the simulated trajectory keeps approaching it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import null_space
+from scipy.optimize import least_squares
+
+from ssprog.simulate import rk4
+from ssprog.systems.base import System
+
+
+def class_basis(C: np.ndarray | None, n: int) -> np.ndarray:
+    """Orthonormal basis (n, n - r) of the directions that keep every total C x fixed."""
+    return np.eye(n) if C is None else null_space(np.atleast_2d(C))
+
+
+def jacobian(system: System, x: np.ndarray, u: np.ndarray, h: float = 1e-6) -> np.ndarray:
+    """Central-difference Jacobian df/dx at one state x (n,) under input u (m,)."""
+    n = len(x)
+    step = h * np.maximum(1.0, np.abs(x))
+    pts = np.concatenate([x + np.diag(step), x - np.diag(step)])
+    f = system.rhs(pts, np.broadcast_to(u, (2 * n, len(u))))
+    return ((f[:n] - f[n:]) / (2 * step[:, None])).T
+
+
+def class_spectrum(system: System, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Eigenvalues of the Jacobian restricted to the conservation class through x."""
+    N = class_basis(system.conservation_laws(), system.n_states)
+    return np.linalg.eigvals(N.T @ jacobian(system, x, u) @ N)
+
+
+def solve_on_class(system: System, u: np.ndarray, x_start: np.ndarray,
+                   totals: np.ndarray | None) -> np.ndarray:
+    """A non-negative root of f(., u) near ``x_start`` with C x = ``totals`` (least squares)."""
+    C = system.conservation_laws()
+
+    def residual(x: np.ndarray) -> np.ndarray:
+        r = system.rhs(x, u)
+        return r if C is None else np.concatenate([r, C @ x - totals])
+
+    start = np.clip(x_start, 0.0, None)
+    sol = least_squares(residual, start, bounds=(0.0, np.inf), xtol=1e-15, ftol=1e-15,
+                        gtol=1e-15, max_nfev=200 * system.n_states)
+    return sol.x
+
+
+@dataclass
+class ClassEquilibria:
+    """Roots found for a batch of inputs and why each was accepted or not."""
+
+    x: np.ndarray  # (B, n) roots (NaN where the solve failed)
+    accepted: np.ndarray  # bool (B,)
+    max_real_eig: np.ndarray  # (B,) largest real part of the class-restricted spectrum
+    residual: np.ndarray  # (B,) max |f(x, u)| / (1 + max |x|)
+
+
+def attracting_equilibria(system: System, u: np.ndarray, x0: np.ndarray, x_end: np.ndarray,
+                          tol: float, check_steps: int = 50) -> ClassEquilibria:
+    """Solve on the class of ``x0`` from the simulated states ``x_end`` (B, n) for inputs
+    ``u`` (B, m) and accept the roots that are attracting and being approached.
+
+    ``tol`` bounds the relative rate max |f| / (1 + max |x|), as for a settled simulation.
+    """
+    C = system.conservation_laws()
+    totals = None if C is None else C @ np.asarray(x0, float)
+    B = len(u)
+    xs = np.full((B, system.n_states), np.nan)
+    eig = np.full(B, np.nan)
+    res = np.full(B, np.inf)
+    for i in range(B):
+        if not np.all(np.isfinite(x_end[i])):
+            continue
+        try:
+            xs[i] = solve_on_class(system, u[i], x_end[i], totals)
+        except (ValueError, FloatingPointError):
+            continue
+        res[i] = np.abs(system.rhs(xs[i], u[i])).max() / (1 + np.abs(xs[i]).max())
+        eig[i] = class_spectrum(system, xs[i], u[i]).real.max()
+    good = np.isfinite(res) & (res < tol) & (eig < 0) & system.is_physical(np.nan_to_num(xs))
+    if C is not None:
+        good &= np.all(np.abs(xs @ C.T - totals) < 1e-8 * (1 + np.abs(totals)), axis=1)
+    if good.any():  # the trajectory must keep approaching the root it is credited with
+        idx = np.flatnonzero(good)
+        later = rk4(system, x_end[idx], u[idx], check_steps)[:, -1]
+        before = np.linalg.norm(x_end[idx] - xs[idx], axis=1)
+        after = np.linalg.norm(later - xs[idx], axis=1)
+        good[idx] = after <= before + 1e-12 * (1 + np.abs(xs[idx]).max(axis=1))
+    return ClassEquilibria(x=xs, accepted=good, max_real_eig=eig, residual=res)
