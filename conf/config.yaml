@@ -9,8 +9,18 @@ defaults:
   - trainer: default
   - program: maximize
   - tracking: sqlite
-  - optional experiment: null
+  - experiment: null
+  - search: null  # ssprog-search only: an Optuna search space from conf/search/
   - _self_
 
 seed: 0
-torch_threads: null
+# 1 thread: this small model gains nothing from a second one and suffers badly when the
+# cores are shared (measured: same errors, 24 s vs 217 s on a loaded 2-core box);
+# null = torch's default. SSPROG_TORCH_THREADS overrides it (the joblib launcher sets 1).
+torch_threads: ${oc.env:SSPROG_TORCH_THREADS,1}
+
+hydra:
+  callbacks:
+    # multirun: one MLflow parent run, every job a nested child, report at the end
+    sweep_tracking:
+      _target_: ssprog.sweeps.callback.SweepTracking

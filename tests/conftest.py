@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import shutil
+from pathlib import Path
 
 import pytest
 import torch
@@ -22,9 +24,20 @@ def compose_config(overrides: list[str] | None = None):
         return compose(config_name="config", overrides=list(overrides or []))
 
 
+@pytest.fixture(scope="session")
+def _empty_store_db(tmp_path_factory) -> Path:
+    """One migrated, empty sqlite store per session (MLflow's migrations take seconds)."""
+    import mlflow
+
+    db = tmp_path_factory.mktemp("store-template") / "mlflow.db"
+    mlflow.MlflowClient(f"sqlite:///{db}").search_experiments()
+    return db
+
+
 @pytest.fixture
-def store(tmp_path):
-    """A fresh sqlite MLflow store URI in a temporary directory."""
+def store(tmp_path, _empty_store_db):
+    """A fresh sqlite MLflow store URI in a temporary directory (a copy of an empty store)."""
+    shutil.copyfile(_empty_store_db, tmp_path / "mlflow.db")
     return f"sqlite:///{tmp_path / 'mlflow.db'}"
 
 

@@ -15,6 +15,8 @@ model:
   width: 16
   depth: 1
   horizon: 5
+optimizer:
+  lr: 3e-3  # a gentler step for a 3-epoch run from the near-identity Kx initialisation
 program:
   n_grid: 5
   verify:

@@ -13,7 +13,7 @@ depth: 2
 activation: elu
 input_constant: true
 mixed: none
-horizon: 30
+horizon: 20
 multistep_weight: 1.0
 lambda1: 0.0
 lambda2: 0.0

@@ -4,5 +4,5 @@ defaults:
 
 _target_: torch.optim.Adam
 _partial_: true
-lr: 3e-3
+lr: 1e-2
 weight_decay: 0.0

@@ -9,6 +9,9 @@ sense: max
 n_grid: 11
 n_best: 3
 max_spectral_radius: 1.0
+stability_margin: 0.01  # mixed forms: constraint rho(A(u)) <= 1 - margin (null: off)
+newton_tol: 1e-10  # implicit steady states of model.mixed=sep_xu / full
+newton_maxiter: 50
 verify:
   tol: 1e-9
   max_time: 1000.0

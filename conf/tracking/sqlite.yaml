@@ -8,4 +8,6 @@ tracking_uri: null
 artifact_location: null
 experiment_name: ssprog
 run_name: null
+# a sweep (ssprog.sweeps) nests its jobs under its parent run through this variable
+parent_run_id: ${oc.env:SSPROG_PARENT_RUN_ID,null}
 log_model: true

@@ -2,7 +2,7 @@ defaults:
   - trainer_schema
   - _self_
 
-max_epochs: 100
+max_epochs: 80
 max_time: null
 accelerator: auto
 devices: 1

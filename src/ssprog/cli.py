@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+import logging
 import sys
+import warnings
 from pathlib import Path
 
 import hydra
+from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
 from omegaconf import DictConfig
 
+from ssprog.config.precheck import first_error, one_line
 from ssprog.config.schema import register
 
 CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
@@ -15,31 +20,29 @@ CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
 register()
 
 
-def one_line(err: BaseException) -> str:
-    """A single-line description of a configuration error, naming the key when known."""
-    seen = err
-    while seen is not None:
-        full_key = getattr(seen, "full_key", None)
-        if full_key:
-            return f"{full_key}: {str(seen).splitlines()[0]}"
-        seen = seen.__cause__ or seen.__context__
-    return " ".join(str(err).split())
-
-
 @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="config")
 def _app(cfg: DictConfig) -> float:
     from ssprog.config.validate import ConfigError
     from ssprog.pipeline import run_job
+    from ssprog.sweeps.tags import hydra_job_tags
 
+    logging.getLogger("lightning.pytorch").propagate = False  # it has its own handler
+    warnings.filterwarnings("ignore", message=".*LeafSpec.*")
     try:
-        return run_job(cfg)
+        return run_job(cfg, tags=hydra_job_tags(cfg))  # the job's overrides, for sweep reports
     except (ConfigError, ConnectionError) as err:
         print(f"ssprog: error: {one_line(err)}", file=sys.stderr)
+        if HydraConfig.get().mode == RunMode.MULTIRUN:
+            raise  # an Exception: the sweep records this job as failed and runs the others
         raise SystemExit(2) from None
 
 
 def main() -> None:
-    """Console entry point."""
+    """Console entry point: every job is composed and validated first (one-line errors)."""
+    problem = first_error(sys.argv[1:], CONF_DIR)
+    if problem is not None:
+        print(f"ssprog: error: {problem}", file=sys.stderr)
+        raise SystemExit(2)
     _app()
 
 

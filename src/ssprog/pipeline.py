@@ -3,10 +3,10 @@ with everything logged to MLflow. Orchestration only; the numerics live in their
 
 from __future__ import annotations
 
-import json
 import logging
 import tempfile
 import time
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -18,14 +18,15 @@ import torch
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
-from ssprog import plotting
+from ssprog import plotting, resume
 from ssprog.config.validate import Validated, validate
 from ssprog.data.datamodule import TrajectoryDataModule
 from ssprog.data.trajectories import Standardizer, split_trajectories
 from ssprog.evaluation import multistep_report
 from ssprog.models.serialize import save_model
+from ssprog.programming.conservation import ClassSteadyStateMap
 from ssprog.programming.solve import solve_program
-from ssprog.programming.steady_state import SteadyStateMap, check_assumption2
+from ssprog.programming.steady_state import SteadyStateMap
 from ssprog.simulate import rk4
 from ssprog.tracking import (
     ensure_experiment,
@@ -41,13 +42,13 @@ from ssprog.verification import (
 )
 
 log = logging.getLogger("ssprog")
+_DEFAULT_THREADS = torch.get_num_threads()  # restored for jobs with torch_threads=null
 
 
 def reset_global_state(seed: int, threads: int | None) -> None:
     """Per-job reset, needed when a launcher reuses worker processes."""
     L.seed_everything(seed, workers=True, verbose=False)
-    if threads:
-        torch.set_num_threads(threads)
+    torch.set_num_threads(threads or _DEFAULT_THREADS)  # no leak from the previous job
     while mlflow.active_run() is not None:
         mlflow.end_run("KILLED")
 
@@ -65,8 +66,12 @@ def _metric_history(uri: str, run_id: str, names: list[str]) -> dict[str, list[t
     return {n: [(m.step, m.value) for m in client.get_metric_history(run_id, n)] for n in names}
 
 
-def run_job(cfg: DictConfig) -> float:
-    """Run one configured job; returns the test multi-step error (for sweeps)."""
+def run_job(cfg: DictConfig, tags: Mapping[str, str] | None = None,
+            callbacks: Sequence[L.Callback] = ()) -> float:
+    """Run one configured job; returns the test multi-step error (for sweeps).
+
+    ``tags`` go on the run (sweeps: the job's overrides); ``callbacks`` join the Lightning
+    Trainer's (search: pruning)."""
     v = validate(cfg)
     reset_global_state(cfg.seed, cfg.torch_threads)
     uri = resolve_tracking_uri(cfg.tracking.tracking_uri)
@@ -74,18 +79,47 @@ def run_job(cfg: DictConfig) -> float:
                                cfg.tracking.artifact_location)
     mlflow.set_tracking_uri(uri)
     container = OmegaConf.to_container(cfg, resolve=True)
-    with tracked_run(exp_id, run_name=cfg.tracking.run_name) as run, \
-            tempfile.TemporaryDirectory(prefix="ssprog-") as tmp:
+    params = {k: str(val)[:6000] for k, val in flatten(container).items() if k != "resume"}
+    with tempfile.TemporaryDirectory(prefix="ssprog-") as tmp:
         out = Path(tmp)
-        mlflow.log_params({k: str(val)[:6000] for k, val in flatten(container).items()})
-        mlflow.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
-        return _run_stages(cfg, v, uri, run.info.run_id, out)
+        point = _resume_point(cfg, uri, params, out) if cfg.get("resume") else None
+        with tracked_run(exp_id, run_name=cfg.tracking.run_name,
+                         run_id=point.run_id if point else None,
+                         parent_run_id=cfg.tracking.get("parent_run_id"), tags=tags) as run:
+            if point is None:
+                mlflow.log_params(params)
+                mlflow.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
+            else:  # same run: params stay, allowed changes are named in the tag
+                mlflow.set_tag("resumed_from", point.describe())
+                mlflow.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config_resume.yaml")
+            return _run_stages(cfg, v, uri, run.info.run_id, out, callbacks,
+                               resume_from=point.checkpoint if point else None)
 
 
-def _run_stages(cfg: DictConfig, v: Validated, uri: str, run_id: str, out: Path) -> float:
+def _resume_point(cfg: DictConfig, uri: str, params: Mapping[str, str],
+                  out: Path) -> resume.ResumePoint:
+    """The checked checkpoint to continue from; errors come before the run is reopened."""
+    point = resume.fetch(uri, cfg.resume, params, out / "resume")
+    resume.check_matches(point, instantiate(cfg.model, _convert_="all"))
+    return point
+
+
+def _run_stages(cfg: DictConfig, v: Validated, uri: str, run_id: str, out: Path,
+                callbacks: Sequence[L.Callback] = (), resume_from: Path | None = None) -> float:
     system, objective = v.system, v.objective
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
+
+    # 0. the paper's premise, checked before any training: the true system settles from x0
+    vc = cfg.program.verify
+    try:
+        steady_state_or_raise(system, (system.input_low + system.input_high) / 2, system.x0,
+                              tol=vc.tol, max_time=vc.max_time)
+    except NoSteadyState as err:
+        mlflow.log_dict({"target": objective.describe(), "status": "no steady state reached",
+                         "reason": str(err)}, "programming.json")
+        mlflow.set_tag("program_status", "no steady state reached")
+        raise
 
     # 1. data
     data = instantiate(cfg.dataset.generator, system=system, seed=cfg.seed, _convert_="all")
@@ -114,9 +148,13 @@ def _run_stages(cfg: DictConfig, v: Validated, uri: str, run_id: str, out: Path)
                               run_id=run_id)
         optimizer = instantiate(cfg.optimizer)
         scheduler = instantiate(cfg.scheduler) if cfg.scheduler is not None else None
-        fit_info = fit_deepdmd(estimator, dm, optimizer, scheduler, cfg.trainer,
-                               ckpt_dir=out / "checkpoints", logger=logger)
-        mlflow.log_artifacts(str(out / "checkpoints"), artifact_path="checkpoints")
+        try:
+            fit_info = fit_deepdmd(estimator, dm, optimizer, scheduler, cfg.trainer,
+                                   ckpt_dir=out / "checkpoints", logger=logger,
+                                   resume_from=resume_from, extra_callbacks=callbacks)
+        finally:  # also when interrupted or diverged: the last checkpoint is kept
+            if (out / "checkpoints").is_dir():
+                mlflow.log_artifacts(str(out / "checkpoints"), artifact_path="checkpoints")
         hist = _metric_history(uri, run_id, ["train_loss", "val_multistep_rel_err"])
         _log_fig(plotting.training_curves_figure(hist), "training_curves.png", out)
     else:
@@ -150,21 +188,34 @@ def _run_stages(cfg: DictConfig, v: Validated, uri: str, run_id: str, out: Path)
     result: dict[str, Any] = {"target": objective.describe(), "sense": objective.sense,
                               "status": "started"}
     try:
-        facts = check_assumption2(model.Kx, cfg.program.max_spectral_radius)
+        C = system.conservation_laws()  # conserved totals: solve on the class of x0
+        ss_map = ClassSteadyStateMap(model, C, system.x0) if C is not None else \
+            SteadyStateMap(model, newton_tol=cfg.program.newton_tol,
+                           newton_maxiter=cfg.program.newton_maxiter)
+        facts = ss_map.check_assumptions(cfg.program.max_spectral_radius)
         mlflow.log_metrics({f"Kx_{k}": val for k, val in facts.items()})
-        ss_map = SteadyStateMap(model)
-        prog = solve_program(ss_map, objective, system.input_bounds, n_grid=cfg.program.n_grid,
-                             n_best=cfg.program.n_best)
+        prog = solve_program(ss_map, objective, system.input_bounds,
+                             constraints=ss_map.constraints(cfg.program.stability_margin),
+                             n_grid=cfg.program.n_grid, n_best=cfg.program.n_best)
     except Exception as err:
         result.update(status="refused", reason=str(err))
         mlflow.log_dict(result, "programming.json")
+        mlflow.set_tag("program_status", "refused")
         raise
     timings["time_program_s"] = time.perf_counter() - t2
     u_star = prog.u_star
+    solution = ss_map.solution_report(u_star, cfg.program.stability_margin)
+    for start in prog.starts:  # consistency check of every solution
+        start["relift_gap"] = (ss_map.relift_gap(torch.as_tensor(start["u"]))
+                               if start["u"] is not None and start["feasible"] else None)
+    mlflow.log_metrics(solution)
     result.update(u_star=u_star.tolist(), predicted_steady_state=prog.x_pred.tolist(),
                   predicted_objective=prog.j_pred, active_bounds=prog.active_bounds,
-                  at_vertex=prog.at_vertex, relift_gap=ss_map.relift_gap(torch.as_tensor(u_star)),
-                  starts=prog.starts)
+                  at_vertex=prog.at_vertex, **solution, starts=prog.starts)
+    if model.info.get("note"):  # e.g. DMDc: steady state affine in u, u* expected at a vertex
+        result["model_note"] = (f"{model.info['note']}; here u* = {u_star.tolist()} is "
+                                f"{'a' if prog.at_vertex else 'NOT a'} vertex")
+        mlflow.set_tag("model_note", result["model_note"])
 
     # 5. verification on the true ODE
     t3 = time.perf_counter()
@@ -177,6 +228,7 @@ def _run_stages(cfg: DictConfig, v: Validated, uri: str, run_id: str, out: Path)
     except NoSteadyState as err:
         result.update(status="no steady state reached", reason=str(err))
         mlflow.log_dict(result, "programming.json")
+        mlflow.set_tag("program_status", "no steady state reached")
         raise
     j_star = float(objective.value(x_true_star))
     regret = objective.regret(opt.value, j_star)
@@ -262,8 +314,3 @@ def _log_pyfunc(model_path: Path, model, system) -> None:
         artifacts={"model": str(model_path)},
         pip_requirements=[f"torch=={torch.__version__.split('+')[0]}", "ssprog"],
     )
-
-
-def dump_json(obj: Any) -> str:
-    """JSON with numpy values converted."""
-    return json.dumps(obj, default=lambda o: o.tolist() if hasattr(o, "tolist") else str(o))

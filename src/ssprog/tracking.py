@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import mlflow
+from filelock import FileLock
 from mlflow.tracking import MlflowClient
 
 
@@ -38,16 +39,49 @@ def default_artifact_location(uri: str) -> str | None:
     return None
 
 
+def _sqlite_path(uri: str) -> Path | None:
+    return Path(uri[len("sqlite:///"):]) if uri.startswith("sqlite:///") else None
+
+
 def ensure_experiment(uri: str, name: str, artifact_location: str | None = None) -> str:
     """Create the store and the experiment if needed (before any job starts); return its id.
 
-    Raises `ConnectionError` naming the URI when the store cannot be reached.
+    A sqlite store that does not exist yet is created under an inter-process file lock:
+    MLflow's schema migration breaks when several processes run it at once
+    (tests/test_store_race.py). Raises `ConnectionError` naming the URI when the store cannot
+    be reached.
     """
-    if uri.startswith(("http://", "https://")):
-        os.environ.setdefault("MLFLOW_HTTP_REQUEST_MAX_RETRIES", "0")
-        os.environ.setdefault("MLFLOW_HTTP_REQUEST_TIMEOUT", "10")
-    client = MlflowClient(tracking_uri=uri)
+    db = _sqlite_path(uri)
+    if db is not None and db.parent.is_dir():  # else MLflow reports the bad path itself
+        with FileLock(f"{db}.lock"):  # held long only by the process that creates the store
+            if not db.is_file() or db.stat().st_size == 0:
+                return _ensure_experiment(uri, name, artifact_location)
+    return _ensure_experiment(uri, name, artifact_location)
+
+
+@contextlib.contextmanager
+def env_defaults(values: Mapping[str, str]) -> Iterator[None]:
+    """Set environment variables that are unset, for the duration of the block only."""
+    added = [k for k in values if k not in os.environ]
+    os.environ.update({k: values[k] for k in added})
     try:
+        yield
+    finally:
+        for k in added:
+            os.environ.pop(k, None)
+
+
+def _ensure_experiment(uri: str, name: str, artifact_location: str | None) -> str:
+    # fail fast when a server is unreachable: no retries for this first request only (the
+    # job's own requests keep MLflow's retries, so an overnight sweep survives a blip)
+    fast = {"MLFLOW_HTTP_REQUEST_MAX_RETRIES": "0", "MLFLOW_HTTP_REQUEST_TIMEOUT": "10"}
+    with env_defaults(fast if uri.startswith(("http://", "https://")) else {}):
+        return _get_or_create_experiment(uri, name, artifact_location)
+
+
+def _get_or_create_experiment(uri: str, name: str, artifact_location: str | None) -> str:
+    try:
+        client = MlflowClient(tracking_uri=uri)  # opens (creates) a sqlite store at once
         exp = client.get_experiment_by_name(name)
         if exp is not None:
             return exp.experiment_id
@@ -95,6 +129,16 @@ def _sigterm_as_interrupt() -> Iterator[None]:
         signal.signal(signal.SIGTERM, old)
 
 
+def _retire_error_tags(run: mlflow.ActiveRun) -> None:
+    """Move ``error`` / ``error_type`` of a continued run to ``previous_error`` / ..."""
+    client = MlflowClient()
+    tags = client.get_run(run.info.run_id).data.tags
+    for key in ("error", "error_type"):
+        if key in tags:
+            client.set_tag(run.info.run_id, f"previous_{key}", tags[key])
+            client.delete_tag(run.info.run_id, key)
+
+
 @contextlib.contextmanager
 def tracked_run(experiment_id: str, run_name: str | None = None, run_id: str | None = None,
                 parent_run_id: str | None = None,
@@ -108,6 +152,8 @@ def tracked_run(experiment_id: str, run_name: str | None = None, run_id: str | N
         all_tags["mlflow.parentRunId"] = parent_run_id
     run = mlflow.start_run(run_id=run_id, experiment_id=None if run_id else experiment_id,
                            run_name=None if run_id else run_name, tags=all_tags)
+    if run_id:  # continued: the error that stopped it before is history, not its state
+        _retire_error_tags(run)
     try:
         with _sigterm_as_interrupt():
             yield run

@@ -11,6 +11,7 @@ from scipy.optimize import least_squares, minimize
 from ssprog.programming.objectives import Objective
 from ssprog.simulate import SteadyStateResult, simulate_to_steady_state
 from ssprog.systems.base import System
+from ssprog.systems.equilibria import attracting_equilibria
 
 
 class NoSteadyState(RuntimeError):
@@ -21,11 +22,20 @@ def true_steady_state(system: System, u: np.ndarray, x0: np.ndarray, tol: float 
                       max_time: float = 1000.0, polish: bool = False) -> SteadyStateResult:
     """Simulate constant inputs ``u`` (B, m) from ``x0`` until steady state.
 
-    With ``polish``, each settled state is refined by solving f(x, u) = 0 (on the
+    For systems with conservation laws, states that have not settled within ``max_time`` (slow
+    modes) are finished by `attracting_equilibria` on the class of ``x0``: accepted only where
+    the root is attracting on the class and still being approached. With ``polish``, each
+    settled state is refined by solving f(x, u) = 0 (on the
     conservation class of ``x0`` when the system has conservation laws) by least squares.
     """
     u = np.atleast_2d(np.asarray(u, float))
     res = simulate_to_steady_state(system, x0, u, tol=tol, max_time=max_time)
+    if system.conservation_laws() is not None:  # slow modes: finish by solving on the class
+        todo = np.flatnonzero(~res.reached & res.physical)
+        if todo.size:
+            eq = attracting_equilibria(system, u[todo], x0, res.x[todo], tol)
+            res.x[todo[eq.accepted]] = eq.x[eq.accepted]
+            res.reached[todo[eq.accepted]] = True
     if polish:
         C = system.conservation_laws()
         totals = None if C is None else C @ np.asarray(x0, float)

@@ -33,6 +33,21 @@ class StepInputsConfig:
     x0_low: Any = 0.0
     x0_high: Any = 10.0
     substeps: int = 2
+    n_unforced: int = 0  # extra trajectories with u = 0 (two-stage DMDc)
+
+
+@dataclass
+class RampInputsConfig:
+    """Random initial states, one saturating monotone ramp input per trajectory."""
+
+    _target_: str = "ssprog.data.generators.ramp_inputs"
+    n_trajectories: int = 80
+    n_steps: int = 1000
+    x0_low: Any = 0.0
+    x0_high: Any = 1.0
+    tau_low: float = 100.0
+    tau_high: float = 2000.0
+    substeps: int = 1
 
 
 @dataclass
@@ -51,6 +66,11 @@ class StepInputsDatasetConfig(DatasetConfig):
 
 
 @dataclass
+class RampInputsDatasetConfig(DatasetConfig):
+    generator: RampInputsConfig = field(default_factory=RampInputsConfig)
+
+
+@dataclass
 class DeepDMDConfig:
     """`ssprog.models.deepdmd.DeepKoopman`; n_states / n_inputs are filled from the system."""
 
@@ -65,17 +85,63 @@ class DeepDMDConfig:
     input_constant: bool = True
     mixed: str = "none"
     n_lift_xu: int = 10
-    horizon: int = 30
+    mixed_inputs: int | None = None  # separable mixed forms: first k psi_u features (null: all)
+    horizon: int = 20
     multistep_weight: float = 1.0
     lambda1: float = 0.0
     lambda2: float = 0.0
+    stability_weight: float = 0.0  # sep_ux: penalty on rho(A(u)) > stability_radius
+    stability_radius: float = 0.98
+
+
+@dataclass
+class ObservableConfig:
+    """One EDMD feature map (`ssprog.models.dictionaries.build_features`); the rbf keys are
+    read only by kind=rbf, degree only by the polynomial kinds."""
+
+    kind: str = "monomials"  # identity | monomials | hermite | legendre | rbf
+    degree: int = 2
+    rbf: str = "gaussian"  # gaussian | thinplate
+    n_centres: int = 10
+    centres: str = "kmeans"  # kmeans | random
+    width: float = 1.0
+    seed: int = 0
+
+
+@dataclass
+class DMDcConfig:
+    """`ssprog.models.dmdc.DMDc`: x+ = A x + B u (+ c) by least squares."""
+
+    _target_: str = "ssprog.models.dmdc.DMDc"
+    n_states: int = MISSING
+    n_inputs: int = MISSING
+    affine: bool = False
+    rank: int | None = None
+    two_stage: bool = False  # A from unforced trajectories first (dataset.generator.n_unforced)
+
+
+@dataclass
+class EDMDcConfig:
+    """`ssprog.models.edmdc.EDMDc`: state-inclusive dictionaries, optional bilinear terms."""
+
+    _target_: str = "ssprog.models.edmdc.EDMDc"
+    n_states: int = MISSING
+    n_inputs: int = MISSING
+    x_observables: list[ObservableConfig] = field(
+        default_factory=lambda: [ObservableConfig(kind="monomials", degree=2)])
+    u_observables: list[ObservableConfig] = field(
+        default_factory=lambda: [ObservableConfig(kind="monomials", degree=4)])
+    input_constant: bool = True
+    mixed: str = "none"  # none | sep_ux (bilinear, u-major) | sep_xu
+    alpha: float = 0.0  # Tikhonov
+    rank: int | None = None  # truncated SVD
 
 
 @dataclass
 class AdamConfig:
     _target_: str = "torch.optim.Adam"
     _partial_: bool = True
-    lr: float = 3e-3
+    lr: float = 1e-2
     weight_decay: float = 0.0
 
 
@@ -106,7 +172,7 @@ class PlateauConfig:
 class TrainerConfig:
     """Lightning Trainer settings plus early stopping."""
 
-    max_epochs: int = 100
+    max_epochs: int = 80
     max_time: str | None = None  # "DD:HH:MM:SS"
     accelerator: str = "auto"
     devices: Any = 1
@@ -142,6 +208,10 @@ class ProgramConfig:
     n_grid: int = 11
     n_best: int = 3
     max_spectral_radius: float = 1.0
+    # mixed forms: rho(A(u)) <= 1 - stability_margin is a program constraint (null: off)
+    stability_margin: float | None = 0.01
+    newton_tol: float = 1e-10  # implicit steady states (sep_xu, full)
+    newton_maxiter: int = 50
     verify: VerifyConfig = field(default_factory=VerifyConfig)
 
 
@@ -153,7 +223,41 @@ class TrackingConfig:
     artifact_location: str | None = None
     experiment_name: str = "ssprog"
     run_name: str | None = None
+    parent_run_id: str | None = None  # nest the run under this one (tag mlflow.parentRunId)
     log_model: bool = True
+
+
+@dataclass
+class SearchParamConfig:
+    """One dimension of an Optuna search space, named by the override key it sets
+    (``model.width``, or a config group such as ``optimizer``)."""
+
+    type: str = "float"  # float | int | categorical
+    low: float | None = None
+    high: float | None = None
+    log: bool = False
+    step: float | None = None
+    choices: list[Any] | None = None
+
+
+@dataclass
+class SearchConfig:
+    """An Optuna study over job overrides (``ssprog-search``); each trial is one MLflow child run.
+    The study lives in ``storage`` (null: sqlite:///<cwd>/optuna.db), so a rerun resumes it."""
+
+    study_name: str = MISSING
+    storage: str | None = None
+    n_trials: int = 20  # total over all resumes (COMPLETE + PRUNED trials)
+    timeout_s: float | None = None
+    metric: str = "val_final_multistep_rel_err"  # logged metric to optimise (or regret, ...)
+    direction: str = "minimize"
+    prune_on: str | None = "val_multistep_rel_err"  # per-epoch Lightning metric; null: no pruning
+    sampler: Any = field(default_factory=lambda: {"_target_": "optuna.samplers.TPESampler",
+                                                  "seed": 0})
+    pruner: Any = field(default_factory=lambda: {"_target_": "optuna.pruners.MedianPruner",
+                                                 "n_startup_trials": 4, "n_warmup_steps": 2})
+    overrides: list[str] = field(default_factory=list)  # fixed job overrides for every trial
+    space: dict[str, SearchParamConfig] = field(default_factory=dict)
 
 
 @dataclass
@@ -170,15 +274,21 @@ class Config:
     tracking: TrackingConfig = MISSING
     seed: int = 0
     torch_threads: int | None = None
+    resume: str | None = None  # MLflow run id: continue its training from checkpoints/last.ckpt
+    search: Any = None  # ssprog-search only (SearchConfig)
 
 
 def register() -> None:
     """Register every schema with Hydra's ConfigStore (the yaml files refer to them)."""
     cs = ConfigStore.instance()
     cs.store(name="config_schema", node=Config)
+    cs.store(group="search", name="search_schema", node=SearchConfig)
     cs.store(group="system", name="system_schema", node=SystemConfig)
     cs.store(group="dataset", name="step_inputs_schema", node=StepInputsDatasetConfig)
+    cs.store(group="dataset", name="ramp_inputs_schema", node=RampInputsDatasetConfig)
     cs.store(group="model", name="deepdmd_schema", node=DeepDMDConfig)
+    cs.store(group="model", name="dmdc_schema", node=DMDcConfig)
+    cs.store(group="model", name="edmdc_schema", node=EDMDcConfig)
     cs.store(group="optimizer", name="adam_schema", node=AdamConfig)
     cs.store(group="optimizer", name="adamw_schema", node=AdamWConfig)
     cs.store(group="scheduler", name="cosine_schema", node=CosineConfig)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import difflib
 from dataclasses import dataclass
 
 from hydra.utils import instantiate
@@ -18,6 +20,21 @@ class ConfigError(ValueError):
 def _require(ok: bool, key: str, msg: str) -> None:
     if not ok:
         raise ConfigError(f"{key}: {msg}")
+
+
+def check_schema(node: DictConfig, prefix: str = "") -> None:
+    """Refuse keys that a node's schema dataclass does not declare (``+key=value`` overrides
+    bypass Hydra's struct check); raise `ConfigError` naming the key."""
+    typ = OmegaConf.get_type(node)
+    known = [f.name for f in dataclasses.fields(typ)] if dataclasses.is_dataclass(typ) else None
+    for key in node:
+        if known is not None and key not in known:
+            close = difflib.get_close_matches(str(key), known, n=1)
+            hint = f"; did you mean {prefix}{close[0]}?" if close else ""
+            raise ConfigError(f"{prefix}{key}: unknown key (not in {typ.__name__}){hint}")
+        child = node._get_node(key)
+        if isinstance(child, DictConfig) and not child._is_missing() and not child._is_none():
+            check_schema(child, f"{prefix}{key}.")
 
 
 def _state(system: System, target, key: str) -> int:
@@ -47,6 +64,16 @@ def build_objective(program: DictConfig, system: System) -> Objective:
     raise ConfigError(f"program.objective: unknown {kind!r} (known: state, ratio, target_point)")
 
 
+def _build(node: DictConfig, key: str):
+    """Instantiate a config group; constructor errors become a `ConfigError` naming the key."""
+    try:
+        return instantiate(node, _convert_="all")
+    except Exception as err:  # hydra wraps constructor errors
+        cause = err.__cause__ or err
+        msg = str(cause).splitlines()[0]
+        raise ConfigError(msg if msg.startswith(f"{key}.") else f"{key}: {msg}") from err
+
+
 @dataclass
 class Validated:
     """What validation built on the way (cheap objects only)."""
@@ -59,12 +86,8 @@ def validate(cfg: DictConfig) -> Validated:
     """Validate the composed config before any work; raise `ConfigError` naming the key.
 
     Also fills the model sizes left as ``???`` from the system's dimensions."""
-    try:
-        system = instantiate(cfg.system, _convert_="all")
-    except Exception as err:  # hydra wraps constructor errors
-        cause = err.__cause__ or err
-        msg = str(cause).splitlines()[0]
-        raise ConfigError(msg if msg.startswith("system.") else f"system: {msg}") from err
+    check_schema(cfg)
+    system = _build(cfg.system, "system")
     _require(isinstance(system, System), "system._target_", "is not an ssprog System")
     d = cfg.dataset
     gen = d.generator
@@ -94,13 +117,27 @@ def validate(cfg: DictConfig) -> Validated:
     _require(v.true_grid >= 2, "program.verify.true_grid", "must be >= 2")
     _require(v.n_random >= 0, "program.verify.n_random", "must be >= 0")
     _require(cfg.program.n_grid >= 1, "program.n_grid", "must be >= 1")
+    margin = cfg.program.get("stability_margin")
+    _require(margin is None or 0 <= margin < 1, "program.stability_margin",
+             f"must be in [0, 1) or null, got {margin}")
+    _require(cfg.program.get("newton_tol", 1.0) > 0, "program.newton_tol", "must be > 0")
+    _require(cfg.program.get("newton_maxiter", 1) >= 1, "program.newton_maxiter",
+             "must be >= 1")
     _require(cfg.program.sense in ("max", "min"), "program.sense",
              f"must be 'max' or 'min', got {cfg.program.sense!r}")
     for key, value in (("n_states", system.n_states), ("n_inputs", system.n_inputs)):
         # `in` on a DictConfig is False for ??? values, hence keys()
         if key in cfg.model.keys() and OmegaConf.is_missing(cfg.model, key):  # noqa: SIM118
             cfg.model[key] = value  # mbrl-lib style: sizes left as ??? come from the system
+    if "_target_" in cfg.model and not cfg.model.get("_partial_", False):
+        _build(cfg.model, "model")  # constructors check their arguments, naming the key
     if system.x0 is None:
         raise ConfigError("system.x0: a common initial state is needed for verification")
+    from ssprog.tracking import resolve_tracking_uri  # imports mlflow
+
+    try:
+        resolve_tracking_uri(cfg.tracking.tracking_uri)
+    except ValueError as err:  # its message names tracking.tracking_uri
+        raise ConfigError(str(err)) from err
     OmegaConf.resolve(cfg)
     return Validated(system=system, objective=build_objective(cfg.program, system))

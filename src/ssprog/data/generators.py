@@ -19,6 +19,13 @@ def _initial_states(system: System, n: int, low, high, rng: np.random.Generator)
     return rng.uniform(low, high, size=(n, system.n_states))
 
 
+def _check_counts(n_trajectories: int, n_steps: int) -> None:
+    if n_trajectories < 1:
+        raise ValueError(f"dataset.n_trajectories must be >= 1, got {n_trajectories}")
+    if n_steps < 2:
+        raise ValueError(f"dataset.n_steps must be >= 2, got {n_steps}")
+
+
 def step_inputs(
     system: System,
     n_trajectories: int = 100,
@@ -27,19 +34,60 @@ def step_inputs(
     x0_high: float | Sequence[float] = 10.0,
     substeps: int = 2,
     seed: int = 0,
+    n_unforced: int = 0,
 ) -> TrajectoryData:
-    """Trajectories from random initial states, each under its own random constant input.
+    """Trajectories from random initial states, each under its own random constant input,
+    then ``n_unforced`` more with u = 0 (for two-stage DMDc).
 
     Inputs are uniform in the system's input box; ``n_steps`` samples are taken per trajectory
     (so each holds ``n_steps - 1`` transitions, as in the paper's 100 time steps).
     """
-    if n_trajectories < 1:
-        raise ValueError(f"dataset.n_trajectories must be >= 1, got {n_trajectories}")
-    if n_steps < 2:
-        raise ValueError(f"dataset.n_steps must be >= 2, got {n_steps}")
+    _check_counts(n_trajectories, n_steps)
     rng = np.random.default_rng(seed)
     x0 = _initial_states(system, n_trajectories, x0_low, x0_high, rng)
     u = rng.uniform(system.input_low, system.input_high, size=(n_trajectories, system.n_inputs))
+    if n_unforced < 0:
+        raise ValueError(f"dataset.n_unforced must be >= 0, got {n_unforced}")
+    x0 = np.vstack([x0, _initial_states(system, n_unforced, x0_low, x0_high, rng)])
+    u = np.vstack([u, np.zeros((n_unforced, system.n_inputs))])
     X = rk4(system, x0, u, n_steps - 1, substeps=substeps)
     U = np.repeat(u[:, None], n_steps - 1, axis=1)
+    return TrajectoryData(X, U, system.dt, system.state_names, system.input_names)
+
+
+def ramp_inputs(
+    system: System,
+    n_trajectories: int = 80,
+    n_steps: int = 1000,
+    x0_low: float | Sequence[float] = 0.0,
+    x0_high: float | Sequence[float] = 1.0,
+    tau_low: float = 100.0,
+    tau_high: float = 2000.0,
+    substeps: int = 1,
+    seed: int = 0,
+) -> TrajectoryData:
+    """Trajectories from random initial states, each under its own saturating ramp.
+
+    Input j of trajectory i is u(t) = a + (b - a)(1 - exp(-t / tau)) with a <= b drawn uniformly
+    in the input box and tau log-uniform in [tau_low, tau_high] (time units): continuous,
+    monotonically increasing and inside the box. The simulation evaluates u(t) inside every RK4
+    stage; the recorded per-step input is its value at the middle of each sample interval.
+    """
+    _check_counts(n_trajectories, n_steps)
+    if not 0 < tau_low <= tau_high:
+        raise ValueError(f"dataset.tau_low / tau_high: need 0 < tau_low <= tau_high, got "
+                         f"{tau_low}, {tau_high}")
+    rng = np.random.default_rng(seed)
+    x0 = _initial_states(system, n_trajectories, x0_low, x0_high, rng)
+    shape = (n_trajectories, system.n_inputs)
+    ends = np.sort(rng.uniform(system.input_low, system.input_high, size=(2, *shape)), axis=0)
+    start, rise = ends[0], ends[1] - ends[0]
+    tau = np.exp(rng.uniform(np.log(tau_low), np.log(tau_high), size=shape))
+
+    def u(t: float) -> np.ndarray:
+        return start + rise * -np.expm1(-t / tau)
+
+    X = rk4(system, x0, u, n_steps - 1, substeps=substeps)
+    mid = (np.arange(n_steps - 1) + 0.5) * system.dt
+    U = np.stack([u(t) for t in mid], axis=1)
     return TrajectoryData(X, U, system.dt, system.state_names, system.input_names)

@@ -59,6 +59,9 @@ class DMDc(nn.Module):
     def __init__(self, n_states: int, n_inputs: int, affine: bool = False,
                  rank: int | None = None, two_stage: bool = False) -> None:
         super().__init__()
+        if rank is not None and not 1 <= rank <= n_states + n_inputs + int(affine):
+            raise ValueError(f"model.rank: must be in 1..{n_states + n_inputs + int(affine)}, "
+                             f"got {rank}")
         self.n_states, self.n_inputs = n_states, n_inputs
         self.affine, self.rank, self.two_stage = affine, rank, two_stage
         self.register_buffer("A", torch.zeros(n_states, n_states, dtype=torch.float64))
@@ -102,6 +105,7 @@ class DMDc(nn.Module):
             facts = {f"stage1_{k}": val for k, val in fit_facts(G0, xf0, W0).items()}
             facts.update(fit_facts(up, xf - xp @ A.T - c, Wb))
         facts["fit_n_unforced_trajectories"] = float(unforced.sum())
+        facts["n_lift_x"] = float(n)
         for name, val in (("A", A), ("B", B), ("c", c)):
             getattr(self, name).copy_(torch.as_tensor(val, dtype=torch.float64))
         self.fitted.fill_(True)

@@ -48,6 +48,9 @@ class EDMDc(nn.Module):
                              f"(known: {list(EDMDC_MIXED)})")
         if alpha < 0:
             raise ValueError(f"model.alpha: must be >= 0, got {alpha}")
+        if rank is not None and (rank < 1 or alpha > 0):
+            raise ValueError(f"model.rank: must be >= 1 and not combined with model.alpha > 0, "
+                             f"got rank={rank}, alpha={alpha}")
         self.n_states, self.n_inputs = n_states, n_inputs
         self.mixed, self.alpha, self.rank = mixed, alpha, rank
         self.lift_x = StateInclusive(build_features(x_observables, n_states,

@@ -24,13 +24,24 @@ def save_model(estimator: nn.Module, x_scaler: Standardizer, u_scaler: Standardi
                 "x_scaler": x_scaler.to_dict(), "u_scaler": u_scaler.to_dict()}, path)
 
 
+def describe_load_error(err: BaseException) -> str:
+    """One line for a failed ``torch.load``; names what the weights-only loader refused."""
+    text = " ".join(str(err).split())
+    if "WeightsUnpickler error:" in text:
+        detail = text.split("WeightsUnpickler error:", 1)[1]
+        detail = detail.split(" Please use")[0].split(" Check the documentation")[0]
+        return f"refused by torch's weights-only loader: {detail.strip().rstrip('.')}"
+    return f"{type(err).__name__}: {text[:300]}"
+
+
 def load_estimator(path: str | Path) -> tuple[nn.Module, Standardizer, Standardizer]:
     """Rebuild the estimator saved by `save_model` (only classes inside ``ssprog``)."""
     try:
         blob = torch.load(path, weights_only=True, map_location="cpu")
         module, _, name = blob["class"].rpartition(".")
     except Exception as err:
-        raise ValueError(f"{path}: not a readable ssprog model file ({err})") from err
+        raise ValueError(f"{path}: not a readable ssprog model file "
+                         f"({describe_load_error(err)})") from err
     if not module.startswith("ssprog."):
         raise ValueError(f"{path}: refusing to load class {blob['class']!r} outside ssprog")
     est = getattr(importlib.import_module(module), name)(**blob["init"])

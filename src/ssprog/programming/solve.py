@@ -11,6 +11,7 @@ import torch
 from scipy.optimize import minimize
 
 from ssprog.programming.objectives import Objective
+from ssprog.programming.steady_state import AssumptionViolation
 
 SteadyState = Callable[[torch.Tensor], torch.Tensor]
 Constraint = Callable[[torch.Tensor], torch.Tensor]  # g(u) >= 0
@@ -111,6 +112,12 @@ def solve_program(
             records.append({"u0": u0.tolist(), "u": None, "loss": float("inf"),
                             "success": False, "feasible": False, "message": str(err), "nit": 0})
     ok = [r for r in records if r["u"] is not None and r["feasible"] and np.isfinite(r["loss"])]
+    if not ok and constraints and not any(r["feasible"] for r in records):
+        raise AssumptionViolation(
+            f"no feasible input: the program's constraints (the model's stability, "
+            f"rho(A(u)) <= 1 - margin) fail at every one of {len(records)} starts and at every "
+            "point SLSQP reached; the model is unstable everywhere tried in the box, no u* "
+            "is reported")
     if not ok:
         raise RuntimeError("steady-state program failed from every start: "
                            + "; ".join(sorted({r["message"] for r in records})))

@@ -21,7 +21,8 @@ dz_e/du = -J^{-1} dF/du; it is obtained exactly by differentiating one Newton st
 the (detached) converged root. The root is globally unique when G(., u) is a contraction
 (||dG/dz|| < 1 everywhere); `implicit_facts` reports ||dG/dz|| and the smallest singular value
 of J at a solution. Where Newton does not converge, a single input raises `NotConverged`; in
-a batch of inputs the failed rows are NaN (so grid scans treat them as infeasible).
+a batch of inputs the failed rows are NaN (so grid scans treat them as infeasible). The same holds
+for the explicit forms where I - A(u) is singular (`NoEquilibrium`).
 """
 
 from __future__ import annotations
@@ -40,7 +41,11 @@ class AssumptionViolation(RuntimeError):
     """The learned model breaks the paper's Assumption 2 (I - Kx singular) or is unstable."""
 
 
-class NotConverged(RuntimeError):
+class NoEquilibrium(RuntimeError):
+    """The model has no (unique) equilibrium at this input."""
+
+
+class NotConverged(NoEquilibrium):
     """The implicit steady-state solve (Newton) did not converge."""
 
 
@@ -81,9 +86,27 @@ def check_assumption2(Kx: np.ndarray | torch.Tensor, max_spectral_radius: float 
     return facts
 
 
+def rowwise_jacobian(fn, z: torch.Tensor, create_graph: bool = False) -> torch.Tensor:
+    """d fn(z)[b] / d z[b] ((B, k, n)) for a map of independent rows (B, n) -> (B, k), by
+    one reverse pass per output; with ``create_graph`` the result stays differentiable."""
+    with torch.enable_grad():
+        if not z.requires_grad:
+            z = z.detach().requires_grad_(True)
+        out = fn(z)
+        cols = [torch.autograd.grad(out[:, i].sum(), z, retain_graph=True,
+                                    create_graph=create_graph, allow_unused=True)[0]
+                for i in range(out.shape[-1])]
+    cols = [torch.zeros_like(z) if c is None else c for c in cols]
+    return torch.stack(cols, -2)
+
+
 def spectral_radius(A: torch.Tensor) -> torch.Tensor:
-    """max |eig(A)| over the last two axes, differentiable (simple eigenvalues)."""
-    return torch.linalg.eigvals(A).abs().amax(-1)
+    """max |eig(A)| over the last two axes, differentiable (simple eigenvalues); inf for
+    matrices with non-finite entries (LAPACK must never see those)."""
+    finite = torch.isfinite(A).all(-1).all(-1)
+    safe = torch.where(finite[..., None, None], A, torch.zeros_like(A))
+    rho = torch.linalg.eigvals(safe).abs().amax(-1)
+    return torch.where(finite, rho, torch.full_like(rho, float("inf")))
 
 
 @dataclass
@@ -141,10 +164,9 @@ class SteadyStateMap:
             blocks = m.Kxu.reshape(m.n_lift, pu.shape[-1], m.n_lift).transpose(0, 1)
             return m.Kx + torch.einsum("...j,jab->...ab", pu, blocks)
         z = self.lifted(u)[..., : m.n_states]
-        jac = self._mixed_jacobian(z, v)  # (..., M, n)
-        A = m.Kx.expand(*z.shape[:-1], -1, -1).clone()
-        A[..., : m.n_states] = A[..., : m.n_states] + m.Kxu @ jac
-        return A
+        jac = self._mixed_jacobian(z, v)  # (..., nL, n)
+        pad = torch.zeros(*jac.shape[:-1], m.n_lift - m.n_states, dtype=jac.dtype)
+        return m.Kx + torch.cat([jac, pad], -1)
 
     def spectral_radius(self, u: torch.Tensor) -> torch.Tensor:
         """rho of `transition` (< 1: the model's equilibrium attracts)."""
@@ -183,17 +205,17 @@ class SteadyStateMap:
         return z - self._fixed_map(z, v)[..., : self.model.n_states]
 
     def _residual_jacobian(self, z: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-        """dF/dz per row ((B, n, n)) for a batch z (B, n)."""
-        jac = torch.func.jacrev(lambda zz: self._residual(zz, v).sum(0))(z)  # (n, B, n)
-        return jac.transpose(0, 1)
+        """dF/dz per row ((B, n, n)) for a batch z (B, n), without a graph."""
+        return rowwise_jacobian(lambda zz: self._residual(zz, v.detach()), z.detach())
 
     def _mixed_jacobian(self, z: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
-        """d psi_xu / dz per row, differentiable (used for the stability constraint)."""
+        """d (K_xu psi_xu) / dz per row ((..., nL, n)), differentiable in z and v."""
         shape = z.shape[:-1]
         z2, v2 = z.reshape(-1, z.shape[-1]), v.reshape(-1, v.shape[-1])
         pu = self.model.lift_u(v2)
-        jac = torch.func.jacrev(lambda zz: self._mixed(zz, v2, pu).sum(0))(z2)
-        return jac.transpose(0, 1).reshape(*shape, jac.shape[0], z.shape[-1])
+        jac = rowwise_jacobian(lambda zz: self._mixed(zz, v2, pu) @ self.model.Kxu.T, z2,
+                               create_graph=True)
+        return jac.reshape(*shape, *jac.shape[-2:])
 
     def _initial_guess(self, v: torch.Tensor) -> torch.Tensor:
         """The bilinear (frozen-lift) equilibrium for ``sep_xu``, the additive one for
@@ -204,10 +226,7 @@ class SteadyStateMap:
         if m.mixed == "sep_xu":
             blocks = m.Kxu.reshape(m.n_lift, m.n_lift, pu.shape[-1]).permute(2, 0, 1)
             A = m.Kx + torch.einsum("...j,jab->...ab", pu, blocks)
-            try:
-                psi = torch.linalg.solve(self._eye - A, b.unsqueeze(-1)).squeeze(-1)
-            except RuntimeError:
-                psi = torch.full_like(b, float("nan"))
+            psi = torch.linalg.solve_ex(self._eye - A, b.unsqueeze(-1))[0].squeeze(-1)
         else:
             psi = torch.linalg.lu_solve(*self._lu, b.unsqueeze(-1)).squeeze(-1)
         z = psi[..., : m.n_states]
@@ -268,6 +287,13 @@ class SteadyStateMap:
         # one Newton step from the detached root: its derivative in u is -J^{-1} dF/du
         # (implicit function theorem); its value is the root itself
         J = self._residual_jacobian(zs, v.detach()).detach()
+        well_posed = torch.linalg.svdvals(J).amin(-1) > 1e-12
+        if single and not bool(well_posed.all()):
+            raise NotConverged(f"implicit steady state ({m.mixed}) is not well posed at u="
+                               f"{np.round(u.detach().numpy(), 6).tolist()}: dF/dz is singular "
+                               "at the root (implicit function theorem does not apply)")
+        ok = ok & well_posed
+        J = torch.where(ok[:, None, None], J, torch.eye(m.n_states, dtype=J.dtype))
         z = zs - torch.linalg.solve(J, self._residual(zs, v).unsqueeze(-1)).squeeze(-1)
         psi = self._fixed_map(z, v)
         psi = torch.where(ok[:, None], psi, torch.full_like(psi, float("nan")))
@@ -278,8 +304,17 @@ class SteadyStateMap:
         m = self.model
         if self.implicit:
             return self._implicit_lifted(u)
+        u = torch.as_tensor(u, dtype=torch.float64)
         b = m.lift_u(self._scaled_input(u)) @ m.Ku.T
-        return torch.linalg.solve(self._eye - self.transition(u), b.unsqueeze(-1)).squeeze(-1)
+        psi, info = torch.linalg.solve_ex(self._eye - self.transition(u), b.unsqueeze(-1))
+        singular = info != 0
+        if bool(singular.any()):
+            if u.ndim == 1:
+                raise NoEquilibrium(f"I - A(u) is singular at u="
+                                    f"{np.round(u.detach().numpy(), 6).tolist()}: no unique "
+                                    f"equilibrium (model.mixed={m.mixed})")
+            psi = torch.where(singular[..., None, None], torch.nan, psi)
+        return psi.squeeze(-1)
 
     def __call__(self, u: torch.Tensor) -> torch.Tensor:
         """Predicted steady state x_e (..., n) in physical units."""
@@ -313,6 +348,20 @@ class SteadyStateMap:
                 "implicit_dG_dz_norm": float(torch.linalg.matrix_norm(G, ord=2)),
                 "implicit_jacobian_min_singular_value":
                     float(torch.linalg.svdvals(J).min())}
+
+    def solution_report(self, u: np.ndarray | torch.Tensor,
+                        margin: float | None = None) -> dict[str, float]:
+        """Facts to log for a solution u*: re-lift gap, rho(A(u*)), the stability
+        constraint's slack (mixed forms, when ``margin`` is set) and `implicit_facts`."""
+        u = torch.as_tensor(np.asarray(u, float))
+        with torch.no_grad():
+            rho = float(self.spectral_radius(u))
+        out = {"relift_gap": self.relift_gap(u), "spectral_radius_at_u_star": rho}
+        if margin is not None and self.model.mixed != "none":
+            out["stability_constraint_slack"] = 1.0 - margin - rho
+            out["stability_constraint_active"] = float(abs(1.0 - margin - rho) < 1e-6)
+        out.update(self.implicit_facts(u))
+        return out
 
     def numpy(self, u: np.ndarray) -> np.ndarray:
         """Predicted steady states for a batch of inputs, as numpy."""

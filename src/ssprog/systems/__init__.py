@@ -1,6 +1,10 @@
 """Controlled ODE systems: right-hand sides, dimensions, input boxes, names and parameters."""
 
 from ssprog.systems.base import System
+from ssprog.systems.combinatorial_promoter import (
+    CombinatorialPromoter,
+    CombinatorialPromoterPrinted,
+)
 from ssprog.systems.iffl import IFFL
 
-__all__ = ["System", "IFFL"]
+__all__ = ["System", "IFFL", "CombinatorialPromoter", "CombinatorialPromoterPrinted"]

@@ -2,7 +2,7 @@
 
 Along conserved directions the Jacobian of f has zero eigenvalues, so an equilibrium is at best
 hyperbolic *on its class*. `solve_on_class` finds a root of f(., u) with the totals of x0 held
-fixed (least squares on [f(x, u); C x - C x0], x >= 0) and `class_spectrum` gives the
+fixed (least squares on [f(x, u); C x - C x0]) and `class_spectrum` gives the
 eigenvalues of the Jacobian restricted to the class (N^T J N, N an orthonormal basis of ker C).
 `attracting_equilibria` accepts a root as the steady state reached from x0 only when it is
 physical, solves f = 0 to tolerance, is attracting on the class (all restricted eigenvalues with
@@ -43,16 +43,20 @@ def class_spectrum(system: System, x: np.ndarray, u: np.ndarray) -> np.ndarray:
 
 def solve_on_class(system: System, u: np.ndarray, x_start: np.ndarray,
                    totals: np.ndarray | None) -> np.ndarray:
-    """A non-negative root of f(., u) near ``x_start`` with C x = ``totals`` (least squares)."""
+    """A root of f(., u) near ``x_start`` with C x = ``totals`` (Levenberg-Marquardt on
+    [f(x, u); C x - totals], central-difference Jacobian); the caller checks it is physical."""
     C = system.conservation_laws()
 
     def residual(x: np.ndarray) -> np.ndarray:
         r = system.rhs(x, u)
         return r if C is None else np.concatenate([r, C @ x - totals])
 
-    start = np.clip(x_start, 0.0, None)
-    sol = least_squares(residual, start, bounds=(0.0, np.inf), xtol=1e-15, ftol=1e-15,
-                        gtol=1e-15, max_nfev=200 * system.n_states)
+    def jac(x: np.ndarray) -> np.ndarray:
+        J = jacobian(system, x, u)
+        return J if C is None else np.vstack([J, C])
+
+    sol = least_squares(residual, np.asarray(x_start, float), jac=jac, method="lm",
+                        xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=100 * system.n_states)
     return sol.x
 
 
@@ -63,15 +67,17 @@ class ClassEquilibria:
     x: np.ndarray  # (B, n) roots (NaN where the solve failed)
     accepted: np.ndarray  # bool (B,)
     max_real_eig: np.ndarray  # (B,) largest real part of the class-restricted spectrum
-    residual: np.ndarray  # (B,) max |f(x, u)| / (1 + max |x|)
+    residual: np.ndarray  # (B,) max |f(x, u)| / (1 + max |x_end|)
 
 
 def attracting_equilibria(system: System, u: np.ndarray, x0: np.ndarray, x_end: np.ndarray,
-                          tol: float, check_steps: int = 50) -> ClassEquilibria:
+                          tol: float, check_steps: int = 20) -> ClassEquilibria:
     """Solve on the class of ``x0`` from the simulated states ``x_end`` (B, n) for inputs
     ``u`` (B, m) and accept the roots that are attracting and being approached.
 
-    ``tol`` bounds the relative rate max |f| / (1 + max |x|), as for a settled simulation.
+    ``tol`` bounds the rate max |f| / (1 + max |x_end|) at the root, as for a settled
+    simulation, on the scale of the simulated state: a near-root far out (where every rate is
+    small but not zero, e.g. a repressor that keeps growing) does not pass.
     """
     C = system.conservation_laws()
     totals = None if C is None else C @ np.asarray(x0, float)
@@ -86,7 +92,7 @@ def attracting_equilibria(system: System, u: np.ndarray, x0: np.ndarray, x_end: 
             xs[i] = solve_on_class(system, u[i], x_end[i], totals)
         except (ValueError, FloatingPointError):
             continue
-        res[i] = np.abs(system.rhs(xs[i], u[i])).max() / (1 + np.abs(xs[i]).max())
+        res[i] = np.abs(system.rhs(xs[i], u[i])).max() / (1 + np.abs(x_end[i]).max())
         eig[i] = class_spectrum(system, xs[i], u[i]).real.max()
     good = np.isfinite(res) & (res < tol) & (eig < 0) & system.is_physical(np.nan_to_num(xs))
     if C is not None:

@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+import signal
+import threading
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import lightning as L
 import torch
 from lightning.pytorch.callbacks import EarlyStopping, ModelCheckpoint
+from lightning.pytorch.utilities.exceptions import SIGTERMException
 
 from ssprog.data.datamodule import TrajectoryDataModule
 from ssprog.models.deepdmd import DeepKoopman
@@ -17,10 +20,43 @@ from ssprog.training.lit_module import KoopmanLitModule
 MONITOR = "val_multistep_rel_err"
 
 
+class _SeenException(L.Callback):
+    """Keeps the exception that stopped training (Lightning replaces Ctrl-C by sys.exit)."""
+
+    exception: BaseException | None = None
+
+    def on_exception(self, trainer: L.Trainer, pl_module: L.LightningModule,
+                     exception: BaseException) -> None:
+        self.exception = exception
+
+
+def _fit_reraising_interrupts(trainer: L.Trainer, seen: _SeenException, lit: L.LightningModule,
+                              datamodule: Any, resume_from: Path | None) -> None:
+    """``trainer.fit`` (checkpoints loaded weights-only), except that an interruption comes
+    out as the `KeyboardInterrupt` it was: Lightning turns Ctrl-C (and the SIGTERM handler's
+    KeyboardInterrupt) into ``sys.exit(1)``, a SIGTERM it caught itself into SIGTERMException,
+    and leaves SIGINT ignored; the caller must see an interruption (run KILLED), not an exit."""
+    main = threading.current_thread() is threading.main_thread()
+    sigint = signal.getsignal(signal.SIGINT) if main else None
+    try:
+        trainer.fit(lit, datamodule=datamodule, ckpt_path=resume_from, weights_only=True)
+    except SystemExit as err:
+        if isinstance(seen.exception, KeyboardInterrupt):
+            raise seen.exception from None
+        if isinstance(err, SIGTERMException):
+            raise KeyboardInterrupt("SIGTERM received during training") from None
+        raise
+    finally:
+        if main and sigint is not None:
+            signal.signal(signal.SIGINT, sigint)
+
+
 def fit_deepdmd(net: DeepKoopman, datamodule: TrajectoryDataModule, optimizer: Callable,
                 scheduler: Callable | None, trainer_cfg: Mapping[str, Any], ckpt_dir: Path,
-                logger: Any = None, resume_from: Path | None = None) -> dict[str, Any]:
+                logger: Any = None, resume_from: Path | None = None,
+                extra_callbacks: Sequence[L.Callback] = ()) -> dict[str, Any]:
     """Train ``net`` in place; load the best-validation weights at the end.
+    ``extra_callbacks`` (e.g. Optuna pruning) are added to the Trainer's.
 
     Returns facts about the fit: best score, epochs run, checkpoint paths, stop reason.
     """
@@ -28,7 +64,8 @@ def fit_deepdmd(net: DeepKoopman, datamodule: TrajectoryDataModule, optimizer: C
                            monitor=MONITOR)
     ckpt = ModelCheckpoint(dirpath=ckpt_dir, filename="best", monitor=MONITOR, mode="min",
                            save_top_k=1, save_last=True)
-    callbacks: list = [ckpt]
+    seen = _SeenException()
+    callbacks: list = [ckpt, seen, *extra_callbacks]
     patience = trainer_cfg.get("early_stopping_patience")
     if patience:
         callbacks.append(EarlyStopping(monitor=MONITOR, mode="min", patience=patience,
@@ -39,8 +76,10 @@ def fit_deepdmd(net: DeepKoopman, datamodule: TrajectoryDataModule, optimizer: C
     kwargs = {k: trainer_cfg[k] for k in keys if trainer_cfg.get(k) is not None}
     trainer = L.Trainer(logger=logger if logger is not None else False, callbacks=callbacks,
                         enable_model_summary=False, num_sanity_val_steps=0, **kwargs)
-    trainer.fit(lit, datamodule=datamodule, ckpt_path=resume_from)
+    _fit_reraising_interrupts(trainer, seen, lit, datamodule, resume_from)
     best = ckpt.best_model_path
+    if best and not Path(best).is_file():  # resumed: the path from the old run's directory
+        best = ""
     if best:
         state = torch.load(best, map_location="cpu", weights_only=True)["state_dict"]
         lit.load_state_dict(state)

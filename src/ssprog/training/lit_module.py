@@ -44,8 +44,10 @@ class KoopmanLitModule(L.LightningModule):
 
     def validation_step(self, batch, batch_idx: int) -> None:
         err = self.multistep_error(*batch)
-        if not torch.isfinite(err):
-            err = torch.tensor(float("inf"))
+        if not torch.isfinite(err):  # exploding predictions: stop at once, say when
+            raise TrainingDiverged(
+                f"non-finite validation multi-step error at epoch {self.current_epoch} "
+                "(predictions exploded)")
         self.log("val_multistep_rel_err", err, prog_bar=True, batch_size=batch[0].shape[0])
 
     def test_step(self, batch, batch_idx: int) -> None:

@@ -1,0 +1,70 @@
+"""The same 16-job sweep with Hydra's basic launcher (one job after another in one process) and
+with the joblib launcher (``hydra/launcher=parallel``: 2 worker processes, 1 torch thread
+each), timed in one run from a scratch directory; each sweep must end with 16 FINISHED
+children under its one parent run.
+
+    python benchmarks/sweep_joblib.py [--jobs 16] [--workdir DIR] [--out result.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from mlflow.tracking import MlflowClient
+
+from ssprog.tracking import ensure_experiment
+
+JOB = ["experiment=tiny", "tracking.log_model=false"]
+LAUNCHER_CLASS = {"basic": "BasicLauncher", "parallel": "JoblibLauncher"}  # parent's tag
+
+
+def sweep(launcher: str, n_jobs: int, uri: str, workdir: Path) -> dict:
+    """Run one sweep as the ``ssprog`` console script; wall time and its parent's children."""
+    cmd = ["ssprog", "-m", *JOB, f"seed=range({n_jobs})", f"hydra/launcher={launcher}",
+           f"tracking.tracking_uri={uri}", f"hydra.sweep.dir={workdir / launcher}"]
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, cwd=workdir, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if proc.returncode:
+        sys.exit(f"{launcher} sweep failed:\n{proc.stderr[-3000:]}")
+    client = MlflowClient(uri)
+    exp = client.get_experiment_by_name("ssprog")
+    (parent,) = client.search_runs([exp.experiment_id],
+                                   f"tags.`hydra.launcher` = '{LAUNCHER_CLASS[launcher]}'")
+    kids = client.search_runs([exp.experiment_id],
+                              f"tags.`mlflow.parentRunId` = '{parent.info.run_id}'")
+    return {"launcher": launcher, "wall_s": round(wall, 2), "parent": parent.info.run_id,
+            "parent_status": client.get_run(parent.info.run_id).info.status,
+            "children": len(kids),
+            "children_finished": sum(k.info.status == "FINISHED" for k in kids)}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--jobs", type=int, default=16)
+    ap.add_argument("--workdir", type=Path, default=None)
+    ap.add_argument("--out", type=Path, default=None)
+    args = ap.parse_args()
+    workdir = args.workdir or Path(tempfile.mkdtemp(prefix="ssprog-bench-"))
+    workdir.mkdir(parents=True, exist_ok=True)
+    uri = f"sqlite:///{workdir.resolve() / 'mlflow.db'}"
+    ensure_experiment(uri, "ssprog")  # the store exists before either sweep is timed
+    basic = sweep("basic", args.jobs, uri, workdir)
+    joblib = sweep("parallel", args.jobs, uri, workdir)
+    result = {"jobs": args.jobs, "job_overrides": JOB, "basic": basic, "joblib": joblib,
+              "speedup": round(basic["wall_s"] / joblib["wall_s"], 3),
+              "target": 1.6, "workdir": str(workdir)}
+    text = json.dumps(result, indent=2)
+    print(text)
+    if args.out:
+        args.out.write_text(text + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,19 @@
+# The paper's promoter data: 80 trajectories x 1000 samples, random x0, each trajectory under
+# its own continuous, monotonically increasing input u(t) = a + (b - a)(1 - exp(-t / tau)),
+# a <= b uniform in the input box, tau log-uniform in [tau_low, tau_high] time units.
+defaults:
+  - ramp_inputs_schema
+  - _self_
+
+generator:
+  _target_: ssprog.data.generators.ramp_inputs
+  n_trajectories: 80
+  n_steps: 1000
+  x0_low: 0.0  # scalar or one value per state (conf/experiment/promoter.yaml sets both)
+  x0_high: 1.0
+  tau_low: 100.0
+  tau_high: 2000.0
+  substeps: 1
+n_val: 8
+n_test: 16
+batch_size: 256

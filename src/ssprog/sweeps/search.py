@@ -1,0 +1,267 @@
+"""``ssprog-search search=NAME [job overrides]``: an Optuna study over job overrides.
+
+The search space is declared in ``conf/search/NAME.yaml`` (`SearchConfig`). Every trial is one
+``run_job`` nested as a child of the study's MLflow parent run; its objective is a metric the
+job logged (default: the final validation multi-step error). The study lives in an RDB storage
+(default sqlite:///<cwd>/optuna.db), so rerunning the same command resumes it: finished trials
+count towards ``n_trials``, trials cut by Ctrl-C / SIGTERM are run again, stale ones (killed
+without notice) are failed by the heartbeat and retried. Bad trials are pruned from the
+per-epoch validation error through Optuna's Lightning callback."""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import sys
+import tempfile
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import hydra
+import mlflow
+import optuna
+from hydra.core.hydra_config import HydraConfig
+from hydra.utils import instantiate
+from mlflow.exceptions import MlflowException
+from mlflow.tracking import MlflowClient
+from omegaconf import DictConfig, OmegaConf
+from optuna.storages import RDBStorage, RetryHeartbeatStaleTrialCallback
+from optuna.trial import TrialState
+
+from ssprog.cli import CONF_DIR
+from ssprog.config.validate import ConfigError, validate
+from ssprog.sweeps import tags as T
+from ssprog.sweeps.parent import reopen, start_parent
+from ssprog.sweeps.report import report_parent
+from ssprog.tracking import _sigterm_as_interrupt, ensure_experiment, resolve_tracking_uri
+
+log = logging.getLogger("ssprog.search")
+Compose = Callable[[list[str]], DictConfig]
+DONE = (TrialState.COMPLETE, TrialState.PRUNED)
+
+
+class TrialFailed(Exception):
+    """A trial's job failed (e.g. no steady state); the study records it and goes on."""
+
+
+def suggest(trial: optuna.Trial, space: DictConfig) -> dict[str, Any]:
+    """Sample one point of ``space`` ({override key: SearchParamConfig})."""
+    values: dict[str, Any] = {}
+    for key, p in space.items():
+        where = f"search.space.{key}"
+        if p.type == "categorical":
+            if not p.choices:
+                raise ConfigError(f"{where}.choices: a categorical needs a non-empty list")
+            values[key] = trial.suggest_categorical(key, list(p.choices))
+            continue
+        if p.low is None or p.high is None or not p.low < p.high:
+            raise ConfigError(f"{where}: needs low < high, got low={p.low}, high={p.high}")
+        if p.type == "float":
+            values[key] = trial.suggest_float(key, p.low, p.high, log=p.log, step=p.step)
+        elif p.type == "int":
+            values[key] = trial.suggest_int(key, int(p.low), int(p.high), log=p.log,
+                                            step=int(p.step or 1))
+        else:
+            raise ConfigError(f"{where}.type: unknown {p.type!r} (float, int, categorical)")
+    return values
+
+
+def _override(key: str, value: Any) -> str:
+    return f"{key}={json.dumps(value) if isinstance(value, str) and ' ' in value else value}"
+
+
+def _storage(url: str | None) -> RDBStorage:
+    url = url or f"sqlite:///{Path.cwd() / 'optuna.db'}"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+        return RDBStorage(url, heartbeat_interval=30, grace_period=120,
+                          heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback(
+                              max_retry=1))
+
+
+def _parent(client: MlflowClient, exp_id: str, study: optuna.Study, search: DictConfig,
+            job_overrides: list[str], base: DictConfig) -> str:
+    """The study's parent run: the one recorded in the study (resume) or a new one."""
+    known = study.user_attrs.get("mlflow_parent_run_id")
+    if known:
+        try:
+            client.get_run(known)
+            reopen(client, known)
+            return known
+        except MlflowException:
+            log.warning("parent run %s of study %s is not in this store; starting a new one",
+                        known, study.study_name)
+    space = {k: json.dumps(OmegaConf.to_container(v)) for k, v in search.space.items()}
+    fixed = T.override_values(job_overrides)
+    run_id = start_parent(
+        client, exp_id, "search", f"search {study.study_name}", {**fixed, **space},
+        list(search.space), OmegaConf.to_yaml(OmegaConf.create(
+            {"search": OmegaConf.to_container(search), "job": OmegaConf.to_container(base)})),
+        tags={T.METRIC: search.metric, T.DIRECTION: search.direction,
+              "optuna.study": study.study_name})
+    study.set_user_attr("mlflow_parent_run_id", run_id)
+    return run_id
+
+
+def _requeue_interrupted(study: optuna.Study) -> None:
+    """Run trials cut short by Ctrl-C / SIGTERM again, once each, with the same parameters."""
+    done = set(study.user_attrs.get("requeued", []))
+    again = [t for t in study.get_trials(deepcopy=False, states=(TrialState.FAIL,))
+             if t.user_attrs.get("interrupted") and t.number not in done]
+    for t in again:
+        study.enqueue_trial(t.params, user_attrs={"retry_of": t.number})
+    if again:
+        study.set_user_attr("requeued", sorted(done | {t.number for t in again}))
+
+
+def _objective(search: DictConfig, job_overrides: list[str], compose: Compose, parent: str,
+               client: MlflowClient) -> Callable[[optuna.Trial], float]:
+    from optuna_integration import PyTorchLightningPruningCallback
+
+    from ssprog.pipeline import run_job
+
+    def objective(trial: optuna.Trial) -> float:
+        sampled = [_override(k, v) for k, v in suggest(trial, search.space).items()]
+        overrides = [*job_overrides, *search.overrides, *sampled]
+        cfg = compose([*overrides, f"tracking.parent_run_id={parent}",
+                       f"tracking.run_name=trial-{trial.number}"])
+        callbacks = ([PyTorchLightningPruningCallback(trial, monitor=search.prune_on)]
+                     if search.prune_on else [])
+        tags = {T.OVERRIDES: json.dumps(sampled), T.TRIAL: str(trial.number),
+                "optuna.study": trial.study.study_name}
+        try:
+            run_job(cfg, tags=tags, callbacks=callbacks)
+        except optuna.TrialPruned:
+            _mark_last_run(client, trial, "PRUNED")
+            raise
+        except KeyboardInterrupt:
+            trial.set_user_attr("interrupted", True)
+            raise
+        except SystemExit as err:  # Lightning turns Ctrl-C during fit into exit(1)
+            trial.set_user_attr("interrupted", True)
+            _mark_last_run(client, trial, "INTERRUPTED")
+            raise KeyboardInterrupt(f"interrupted during training (exit {err.code})") from err
+        except (ConfigError, ConnectionError):
+            raise
+        except Exception as err:
+            raise TrialFailed(f"trial {trial.number}: {type(err).__name__}: {err}") from err
+        run = mlflow.last_active_run()
+        assert run is not None and run.data.tags.get(T.TRIAL) == str(trial.number)
+        trial.set_user_attr("mlflow_run_id", run.info.run_id)
+        value = run.data.metrics.get(search.metric)
+        if value is None or not math.isfinite(value):
+            raise TrialFailed(f"trial {trial.number}: metric {search.metric!r} not logged "
+                              f"(or not finite) in run {run.info.run_id}")
+        return float(value)
+
+    return objective
+
+
+def _mark_last_run(client: MlflowClient, trial: optuna.Trial, state: str) -> None:
+    """A trial's child run that was pruned or interrupted ends KILLED, not FAILED."""
+    run = mlflow.last_active_run()
+    if run is None or run.data.tags.get(T.TRIAL) != str(trial.number):
+        return
+    client.set_tag(run.info.run_id, "optuna.state", state)
+    client.set_terminated(run.info.run_id, "KILLED")
+    trial.set_user_attr("mlflow_run_id", run.info.run_id)
+
+
+def run_search(search: DictConfig, job_overrides: list[str], compose: Compose) -> optuna.Study:
+    """Create or resume the study and run it until ``search.n_trials`` trials are done."""
+    if search.direction not in ("minimize", "maximize"):
+        raise ConfigError(f"search.direction: must be minimize or maximize, got "
+                          f"{search.direction!r}")
+    base = compose([*job_overrides, *search.overrides])
+    validate(base)
+    uri = resolve_tracking_uri(base.tracking.tracking_uri)
+    exp_id = ensure_experiment(uri, base.tracking.experiment_name,
+                               base.tracking.artifact_location)
+    client = MlflowClient(uri)
+    storage = _storage(search.storage)
+    sampler = OmegaConf.to_container(search.sampler)
+    if "seed" in sampler:  # a resumed study must not repeat the first run's random draws
+        sampler["seed"] += _n_trials(storage, search.study_name)
+    study = optuna.create_study(study_name=search.study_name, storage=storage,
+                                sampler=instantiate(sampler), pruner=instantiate(search.pruner),
+                                direction=search.direction, load_if_exists=True)
+    parent = _parent(client, exp_id, study, search, job_overrides, base)
+    _requeue_interrupted(study)
+    done = len(study.get_trials(deepcopy=False, states=DONE))
+    log.info("study %s: %d of %d trials done; parent run %s in %s", study.study_name, done,
+             search.n_trials, parent, uri)
+    status = "FAILED"
+    try:
+        with _sigterm_as_interrupt():
+            study.optimize(_objective(search, job_overrides, compose, parent, client),
+                           n_trials=max(search.n_trials - done, 0), timeout=search.timeout_s,
+                           catch=(TrialFailed,), gc_after_trial=True)
+        status = "FINISHED"
+    except KeyboardInterrupt:
+        status = "KILLED"
+        raise
+    finally:
+        _finish(client, parent, study, status)
+    return study
+
+
+def _n_trials(storage: RDBStorage, study_name: str) -> int:
+    try:
+        return len(storage.get_all_trials(storage.get_study_id_from_name(study_name),
+                                          deepcopy=False))
+    except KeyError:  # a new study
+        return 0
+
+
+def _finish(client: MlflowClient, parent: str, study: optuna.Study, status: str) -> None:
+    """Report over the children so far; the study's best trial as parent tags."""
+    try:
+        with tempfile.TemporaryDirectory(prefix="ssprog-report-") as tmp:
+            report_parent(client, parent, Path(tmp))
+        counts = {s.name.lower(): len(study.get_trials(deepcopy=False, states=(s,)))
+                  for s in (TrialState.COMPLETE, TrialState.PRUNED, TrialState.FAIL)}
+        for k, v in counts.items():
+            client.log_metric(parent, f"n_trials_{k}", v)
+        if counts["complete"]:
+            best = study.best_trial
+            client.set_tag(parent, "optuna.best_trial", str(best.number))
+            client.set_tag(parent, "optuna.best_run_id", best.user_attrs.get("mlflow_run_id", ""))
+            client.log_metric(parent, "optuna_best_value", best.value)
+    finally:
+        client.set_terminated(parent, status)
+
+
+def _is_search_override(o: str) -> bool:
+    return o.lstrip("+~").split("=")[0].split(".")[0] == "search"
+
+
+@hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="config")
+def _app(cfg: DictConfig) -> None:
+    logging.getLogger("lightning.pytorch").propagate = False  # it has its own handler
+    warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
+    if cfg.search is None:
+        print("ssprog-search: error: search: choose a search space, e.g. "
+              "search=deepdmd_small (conf/search/*.yaml)", file=sys.stderr)
+        raise SystemExit(2)
+    overrides = [o for o in HydraConfig.get().overrides.task if not _is_search_override(o)]
+    try:
+        study = run_search(cfg.search, overrides,
+                           lambda ov: hydra.compose(config_name="config", overrides=ov))
+    except (ConfigError, ConnectionError) as err:
+        print(f"ssprog-search: error: {err}", file=sys.stderr)
+        raise SystemExit(2) from None
+    best = study.best_trial
+    print(f"best trial {best.number}: {cfg.search.metric} = {best.value:.6g} {best.params} "
+          f"(MLflow run {best.user_attrs.get('mlflow_run_id')})")
+
+
+def main() -> None:
+    """Console entry point."""
+    _app()
+
+
+if __name__ == "__main__":
+    main()

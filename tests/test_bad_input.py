@@ -1,0 +1,238 @@
+"""Bad input: each gives one line ``ssprog: error: <key>: <message>`` (exit 2) before any work,
+and leaves the MLflow store as it was (no run; a run named by ``resume`` untouched)."""
+
+from __future__ import annotations
+
+import filecmp
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import mlflow
+import pytest
+import torch
+from conftest import compose_config
+from hydra.utils import instantiate
+from runstate import runs
+
+import ssprog.pipeline as pipeline
+from ssprog import cli
+from ssprog.config.validate import ConfigError, validate
+from ssprog.models.serialize import load_model
+from ssprog.tracking import ensure_experiment
+
+PREFIX = "ssprog: error: "
+
+# (overrides on top of the tiny job, the start of the one line expected after PREFIX)
+CASES = [
+    # unknown config group options
+    (["system=nope"], "system: unknown option 'nope' (available: "),
+    (["model=nope"], "model: unknown option 'nope' (available: "),
+    (["program=nope"], "program: unknown option 'nope' (available: maximize"),
+    (["experiment=nope"], "experiment: unknown option 'nope' (available: "),
+    # misspelled keys, also through `+key=value`, which bypasses Hydra's struct check
+    (["model.widht=3"], "model.widht: Key 'widht' not in 'DeepDMDConfig'"),
+    (["+model.widht=3"], "model.widht: unknown key (not in DeepDMDConfig); did you mean "
+                         "model.width?"),
+    (["+foo=1"], "foo: unknown key (not in Config)"),
+    (["+trainer.max_epoch=5"], "trainer.max_epoch: unknown key (not in TrainerConfig); did you "
+                               "mean trainer.max_epochs?"),
+    (["+system.params.k9=1"], "system.params.k9: unknown parameter for system 'iffl'"),
+    (["model.width"], "Error parsing override 'model.width'"),
+    # wrong types
+    (["model.width=abc"], "model.width: Value 'abc' of type 'str' could not be converted to "
+                          "Integer"),
+    (["system.dt=fast"], "system.dt: Value 'fast' of type 'str' could not be converted to Float"),
+    (["system.input_low=3"], "system.input_low: Invalid value assigned: int is not a ListConfig"),
+    (["trainer.max_epochs=1.5"], "trainer.max_epochs: Value '1.5' of type 'float' could not be "
+                                 "converted to Integer"),
+    # out-of-range values
+    (["system.dt=0"], "system.dt: must be > 0, got 0.0"),
+    (["system.dt=-0.1"], "system.dt: must be > 0, got -0.1"),
+    (["system.input_low=[5,0]", "system.input_high=[1,10]"],
+     "system.input_low[0]=5.0 is above system.input_high[0]=1.0"),
+    (["program.target=x9"], "program.target: unknown target state 'x9' for system 'iffl' "
+                            "(states: x0, x1, x2, x3, x4)"),
+    (["program.target=7"], "program.target: unknown target state 7 for system 'iffl'"),
+    (["program.target=-1"], "program.target: unknown target state -1 for system 'iffl'"),
+    (["program.objective=ratio", "program.denominator=x7"],
+     "program.denominator: unknown target state 'x7'"),
+    (["dataset.generator.n_trajectories=0"], "dataset.generator.n_trajectories: must be >= 1, "
+                                             "got 0"),
+    (["dataset.generator.n_trajectories=-5"], "dataset.generator.n_trajectories: must be >= 1, "
+                                              "got -5"),
+    (["dataset.n_test=0"], "dataset.n_test: need n_val >= 0 and n_test >= 1, got 2, 0"),
+    (["dataset.n_test=10"], "dataset.n_test: n_val=2 + n_test=10 leave no training trajectory "
+                            "out of 12"),
+    (["model.horizon=30"], "model.horizon: 30 is longer than the trajectories (29 transitions)"),
+    (["optimizer.lr=0"], "optimizer.lr: must be > 0, got 0.0"),
+    (["program.sense=up"], "program.sense: must be 'max' or 'min', got 'up'"),
+    (["tracking.tracking_uri=mlruns"], "tracking.tracking_uri: 'mlruns' is not a URI"),
+]
+
+
+def ssprog_cli(argv: list[str], monkeypatch, capsys, tmp_path) -> tuple[int, list[str]]:
+    """Run the console entry point in-process; its exit code and stderr lines."""
+    monkeypatch.chdir(tmp_path)  # Hydra's output directory
+    monkeypatch.setattr(sys, "argv", ["ssprog", *argv])
+    with pytest.raises(SystemExit) as exc:
+        cli.main()
+    return exc.value.code, capsys.readouterr().err.strip().splitlines()
+
+
+@pytest.mark.parametrize("overrides, message", CASES,
+                         ids=[" ".join(c[0]) for c in CASES])
+def test_bad_input_is_one_line_naming_the_key(overrides, message, tiny, store, monkeypatch,
+                                              capsys, tmp_path, _empty_store_db):
+    code, err = ssprog_cli([*tiny, *overrides], monkeypatch, capsys, tmp_path)
+    assert code == 2 and len(err) == 1, err
+    assert err[0].startswith(PREFIX + message), err[0]
+    # nothing ran: the store is byte for byte the empty one it was
+    assert filecmp.cmp(tmp_path / "mlflow.db", _empty_store_db, shallow=False)
+
+
+def test_sweep_error_names_the_bad_job(tiny, monkeypatch, capsys, tmp_path):
+    code, err = ssprog_cli(["-m", *tiny, "model.horizon=5,30"], monkeypatch, capsys, tmp_path)
+    assert code == 2 and len(err) == 1
+    assert "model.horizon=30): model.horizon: 30 is longer than the trajectories" in err[0]
+
+
+def test_console_script_prints_one_line(tmp_path):
+    """The installed ``ssprog`` script itself (not Hydra's multi-line report)."""
+    proc = subprocess.run([Path(sys.executable).parent / "ssprog", "system=nope"],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and proc.stdout == ""
+    assert proc.stderr.splitlines() == [
+        f"{PREFIX}system: unknown option 'nope' (available: "
+        f"{proc.stderr.split('(available: ')[1].strip()}"]
+    assert "iffl" in proc.stderr and "_schema" not in proc.stderr
+
+
+def test_api_callers_get_the_same_checks(tiny, store):
+    """run_job / validate refuse what the CLI refuses (sweeps and notebooks call them)."""
+    for overrides, message in ((["+foo=1"], "foo: unknown key"),
+                               (["+program.verify.tolx=1"], "program.verify.tolx: unknown key"),
+                               (["system.dt=0"], "system.dt: must be > 0")):
+        with pytest.raises(ConfigError, match=message):
+            pipeline.run_job(compose_config([*tiny, *overrides]))
+    assert runs(store) == []
+
+
+# ---- the tracking store ------------------------------------------------------------------------
+
+@pytest.mark.parametrize("uri, message", [
+    ("http://127.0.0.1:9", "tracking.tracking_uri: cannot use MLflow store 'http://127.0.0.1:9'"),
+    ("sqlite:///{tmp}/a-file/mlflow.db", "tracking.tracking_uri: cannot "),
+])
+def test_unreachable_store_fails_fast_before_training(uri, message, monkeypatch, capsys,
+                                                      tmp_path):
+    stages = []
+    monkeypatch.setattr(pipeline, "_run_stages", lambda *a, **k: stages.append(1))
+    t0 = time.perf_counter()
+    (tmp_path / "a-file").write_text("a file where a directory should be")
+    uri = uri.format(tmp=tmp_path)
+    code, err = ssprog_cli(["experiment=tiny", f"tracking.tracking_uri={uri}"], monkeypatch,
+                           capsys, tmp_path)
+    elapsed = time.perf_counter() - t0
+    assert code == 2 and len(err) == 1 and err[0].startswith(PREFIX + message), err
+    assert stages == []  # no data, no training
+    assert elapsed < 30  # no minutes of retries (measured: well under a second of it)
+
+
+# ---- resume: missing run, corrupt / pickled / mismatched checkpoint, changed config ----------
+
+class _Evil:
+    """Unpickling this would create a marker file."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self):
+        return (Path.touch, (self.marker,))
+
+
+def _killed_run(store: str, tmp_path: Path, checkpoint: bytes | object | None,
+                params: dict[str, str] | None = None) -> str:
+    """A KILLED run in ``store`` with ``checkpoints/last.ckpt`` (raw bytes or torch.save'd)."""
+    exp = ensure_experiment(store, "ssprog")
+    client = mlflow.MlflowClient(store)
+    rid = client.create_run(exp).info.run_id
+    for k, v in (params or {}).items():
+        client.log_param(rid, k, v)
+    if checkpoint is not None:
+        path = tmp_path / "ckpt" / "last.ckpt"
+        path.parent.mkdir(exist_ok=True)
+        if isinstance(checkpoint, bytes):
+            path.write_bytes(checkpoint)
+        else:
+            torch.save(checkpoint, path)
+        client.log_artifact(rid, str(path), artifact_path="checkpoints")
+    client.set_terminated(rid, "KILLED")
+    return rid
+
+
+@pytest.fixture(scope="module")
+def checkpoints() -> dict[int, dict]:
+    """Lightning-like checkpoints (state_dict, epoch) of the tiny model at widths 16 and 8."""
+    out = {}
+    for width in (16, 8):
+        cfg = compose_config(["experiment=tiny", f"model.width={width}"])
+        validate(cfg)
+        net = instantiate(cfg.model)
+        state = {f"net.{k}": t for k, t in net.state_dict().items()}
+        out[width] = {"epoch": 1, "state_dict": state}
+    return out
+
+
+@pytest.mark.parametrize("case", ["no run", "finished", "no checkpoint", "corrupt", "pickle",
+                                  "mismatch", "changed config"])
+def test_bad_resume_is_refused_and_leaves_the_run_as_it_was(case, tiny, store, monkeypatch,
+                                                           capsys, tmp_path, checkpoints):
+    marker = tmp_path / "pickle-code-ran"
+    ckpt = {"no checkpoint": None, "corrupt": b"\x80\x02not a checkpoint at all",
+            "pickle": {"epoch": 1, "state_dict": {}, "x": _Evil(marker)},
+            "mismatch": checkpoints[8]}.get(case, checkpoints[16])
+    rid = _killed_run(store, tmp_path, ckpt,
+                      params={"model.width": "8"} if case == "changed config" else None)
+    if case == "finished":
+        mlflow.MlflowClient(store).set_terminated(rid, "FINISHED")
+    target = "0123456789abcdef" if case == "no run" else rid
+    expected = {
+        "no run": f"resume: no run '{target}' in the tracking store {store}",
+        "finished": f"resume: run {rid} is FINISHED; nothing to resume",
+        "no checkpoint": f"resume: run {rid} has no checkpoints/last.ckpt artifact",
+        "corrupt": f"resume: checkpoints/last.ckpt of run {rid} is not a readable checkpoint (",
+        "pickle": f"resume: checkpoints/last.ckpt of run {rid} is not a readable checkpoint "
+                  "(refused by torch's weights-only loader: Unsupported global: GLOBAL",
+        "mismatch": f"resume: checkpoints/last.ckpt of run {rid} does not match the configured "
+                    "model: net.",
+        "changed config": f"resume: model.width is 16 but run {rid} used 8 (only trainer.*, "
+                          "tracking.* and torch_threads may change on resume)",
+    }[case]
+    if case == "corrupt":  # through the console script: one line, exit 2
+        code, err = ssprog_cli([*tiny, f"resume={target}"], monkeypatch, capsys, tmp_path)
+        assert code == 2 and len(err) == 1 and err[0].startswith(PREFIX + expected), err
+    else:  # the same ConfigError, straight from run_job (cheaper: no second composition)
+        with pytest.raises(ConfigError) as exc:
+            pipeline.run_job(compose_config([*tiny, f"resume={target}"]))
+        assert str(exc.value).startswith(expected) and "\n" not in str(exc.value), exc.value
+    assert not marker.exists()  # no pickled code ran
+    (run,) = runs(store)  # no new run; the named one is as it was
+    assert run.info.status == ("FINISHED" if case == "finished" else "KILLED")
+    assert "error" not in run.data.tags
+
+
+# ---- model files -------------------------------------------------------------------------------
+
+def test_model_file_with_pickled_code_is_refused(tmp_path):
+    marker = tmp_path / "pickle-code-ran"
+    path = tmp_path / "koopman.pt"
+    torch.save({"class": "ssprog.models.dmdc.DMDc", "init": {}, "state": _Evil(marker)}, path)
+    refused = r"not a readable ssprog model file \(refused by torch's weights-only loader: Unsup"
+    with pytest.raises(ValueError, match=refused):
+        load_model(path)
+    assert not marker.exists()
+    torch.save({"class": "subprocess.Popen", "init": {"args": ["true"]}, "state": {}}, path)
+    with pytest.raises(ValueError, match="refusing to load class 'subprocess.Popen' outside"):
+        load_model(path)

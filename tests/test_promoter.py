@@ -1,0 +1,140 @@
+"""The combinatorial promoter: conservation, steady states of the corrected and printed forms,
+ramp-input data, Koopman steady states on a conservation class, and a pipeline run."""
+
+from __future__ import annotations
+
+import mlflow
+import numpy as np
+import pytest
+import torch
+from conftest import compose_config
+
+from ssprog.data.generators import ramp_inputs
+from ssprog.data.trajectories import Standardizer
+from ssprog.models.koopman import KoopmanModel
+from ssprog.pipeline import run_job
+from ssprog.programming.conservation import ClassSteadyStateMap
+from ssprog.programming.steady_state import AssumptionViolation, SteadyStateMap
+from ssprog.simulate import rk4
+from ssprog.systems.combinatorial_promoter import (
+    CombinatorialPromoter,
+    CombinatorialPromoterPrinted,
+)
+from ssprog.systems.equilibria import class_spectrum
+from ssprog.verification import NoSteadyState, steady_state_or_raise, true_steady_state
+
+BOX = {"input_low": [0.01, 0.01], "input_high": [1.0, 1.0], "dt": 5.0, "max_step": 0.1}
+X0 = np.array([1.0, 1.0, 0, 0, 1.0, 0, 0, 0, 1.0, 0, 0])
+U_TEST = np.array([[0.01, 0.01], [1.0, 1.0], [0.3, 0.8], [0.9, 0.05]])
+PROMOTER_TINY = [
+    "experiment=promoter", "dataset.generator.n_trajectories=10", "dataset.generator.n_steps=25",
+    "dataset.n_val=2", "dataset.n_test=2", "model.n_lift_x=4", "model.n_lift_u=2",
+    "model.width=16", "model.depth=1", "model.horizon=5", "trainer=tiny", "program.n_grid=3",
+    "program.verify.true_grid=3", "program.verify.n_refine=0", "program.verify.n_random=2",
+    "program.verify.max_time=50",
+    "tracking.log_model=false", "torch_threads=1",
+]
+
+
+@pytest.mark.parametrize("cls", [CombinatorialPromoter, CombinatorialPromoterPrinted])
+def test_conservation_laws_hold_along_trajectories(cls):
+    system = cls(**BOX)
+    C = system.conservation_laws()
+    rng = np.random.default_rng(0)
+    x0 = rng.uniform(0, 2, size=(6, 11))
+    assert np.abs(system.rhs(x0, rng.uniform(0.01, 1, (6, 2))) @ C.T).max() < 1e-12
+    # x0 in [0, 0.5]: RNAP total <= 1 keeps x9 <= k8f / delta, so the printed x10 stays >= 0
+    data = ramp_inputs(system, 6, 40, 0.0, 0.5, tau_low=20, tau_high=200, seed=1)
+    totals = data.X @ C.T
+    assert np.abs(totals - totals[:, :1]).max() < 1e-9
+    assert np.ptp(totals[:, 0], axis=0).min() > 0.1  # the classes differ between trajectories
+
+
+def test_ramp_inputs_are_monotone_continuous_and_inside_the_box():
+    system = CombinatorialPromoter(**BOX)
+    data = ramp_inputs(system, 5, 30, 0.0, 1.0, tau_low=10, tau_high=100, seed=3)
+    assert data.X.shape == (5, 30, 11) and data.U.shape == (5, 29, 2)
+    assert np.all(np.diff(data.U, axis=1) >= 0)
+    assert np.all((data.U > 0.01) & (data.U < 1.0))
+    assert np.all(np.diff(data.U, axis=1).max(axis=1) > 0)  # they do rise
+    with pytest.raises(ValueError, match="tau_low"):
+        ramp_inputs(system, 5, 30, tau_low=0.0)
+
+
+def test_corrected_model_reaches_an_attracting_steady_state_on_its_class():
+    system = CombinatorialPromoter(**BOX)
+    res = true_steady_state(system, U_TEST, X0, tol=1e-9, max_time=50.0)
+    assert res.reached.all() and res.physical.all()
+    C = system.conservation_laws()
+    for u, x in zip(U_TEST, res.x, strict=True):
+        assert np.abs(system.rhs(x, u)).max() < 1e-9 * (1 + x.max())
+        assert np.allclose(C @ x, C @ X0, atol=1e-9)
+        assert class_spectrum(system, x, u).real.max() < 0  # hyperbolic, attracting
+    # the trajectory from x0 really goes there (u = (1, 1): ~250 time units per e-fold)
+    traj = rk4(system, X0[None], U_TEST[1:2], 200)[0]
+    dist = np.linalg.norm(traj - res.x[1], axis=1)
+    assert dist[-1] < dist[0] / 20 and np.all(np.diff(dist[100:]) < 0)
+
+
+def test_printed_model_is_detected_as_not_reaching_a_steady_state():
+    system = CombinatorialPromoterPrinted(**BOX)
+    res = true_steady_state(system, U_TEST, X0, tol=1e-9, max_time=50.0)
+    assert not res.reached.any()
+    with pytest.raises(NoSteadyState, match="no steady state reached"):
+        steady_state_or_raise(system, U_TEST[2], X0, tol=1e-9, max_time=50.0)
+    late = rk4(system, X0[None], U_TEST[2:3], 120)[0]
+    assert late[-1, 10] > late[60, 10] + 0.3  # x10 keeps growing (~0.002 per time unit)
+
+
+def _conserving_linear_model() -> tuple[KoopmanModel, np.ndarray, np.ndarray]:
+    """x+ = A x + B u with x0 + x1 conserved (A has an exact eigenvalue 1), identity lifts."""
+    A = np.array([[0.7, 0.2, 0.0], [0.3, 0.8, 0.0], [0.1, 0.0, 0.5]])
+    B = np.array([[0.05, 0.0], [-0.05, 0.0], [0.0, 0.4]])
+    ku = np.hstack([B, np.zeros((3, 1))])  # the constant input observable
+    lift_u = lambda v: torch.cat([v, torch.ones_like(v[..., :1])], -1)  # noqa: E731
+    model = KoopmanModel(Kx=torch.as_tensor(A), Ku=torch.as_tensor(ku), lift_x=lambda z: z,
+                         lift_u=lift_u, x_scaler=Standardizer.identity(3),
+                         u_scaler=Standardizer.identity(2), n_states=3, n_inputs=2)
+    return model, np.array([[1.0, 1.0, 0.0]]), np.array([[0.6, 0.7, 0.8]])
+
+
+def test_class_steady_state_of_a_conserving_model():
+    model, C, x0 = _conserving_linear_model()
+    with pytest.raises(AssumptionViolation, match="Assumption 2"):
+        SteadyStateMap(model).check_assumptions()
+    ss = ClassSteadyStateMap(model, C, x0[0])
+    facts = ss.check_assumptions()
+    assert facts["conservation_leak_Kx"] < 1e-12 and facts["class_spectral_radius"] < 1
+    u = np.array([[0.5, 2.0], [3.0, 1.0]])
+    pred = ss.numpy(u)
+    x = np.repeat(x0, 2, 0)
+    for _ in range(3000):  # iterate the model itself to its fixed point
+        x = x @ model.Kx.numpy().T + u @ model.Ku.numpy()[:, :2].T
+    assert np.allclose(pred, x, atol=1e-10)
+    assert np.allclose(pred @ C.T, (x0 @ C.T).repeat(2, 0))
+    ut = torch.tensor([0.5, 2.0], dtype=torch.float64, requires_grad=True)
+    ss(ut)[2].backward()  # x2 = 0.2 x0 + 0.8 u1 and x0 = 0.4 (x0 + x1) + 0.1 u0
+    assert torch.allclose(ut.grad, torch.tensor([0.02, 0.8], dtype=torch.float64))
+
+
+def test_tiny_pipeline_on_the_printed_model_fails_with_no_steady_state(store):
+    cfg = compose_config([*PROMOTER_TINY, "system=combinatorial_promoter_printed",
+                          f"tracking.tracking_uri={store}"])
+    with pytest.raises(NoSteadyState, match="no steady state reached"):
+        run_job(cfg)
+    client = mlflow.MlflowClient(store)
+    (run,) = client.search_runs([client.get_experiment_by_name("ssprog").experiment_id])
+    assert run.info.status == "FAILED"
+    assert "no steady state reached" in run.data.tags["error"]
+    assert "regret" not in run.data.metrics
+
+
+def test_tiny_pipeline_on_the_corrected_model_reports_a_regret(store):
+    cfg = compose_config([*PROMOTER_TINY, f"tracking.tracking_uri={store}"])
+    run_job(cfg)
+    client = mlflow.MlflowClient(store)
+    (run,) = client.search_runs([client.get_experiment_by_name("ssprog").experiment_id])
+    assert run.info.status == "FINISHED"
+    m = run.data.metrics
+    assert np.isfinite(m["regret"]) and m["regret"] >= -1e-6
+    assert m["Kx_class_spectral_radius"] < 1
