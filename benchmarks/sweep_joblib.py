@@ -3,7 +3,7 @@ with the joblib launcher (``hydra/launcher=parallel``: 2 worker processes, 1 tor
 each), timed in one run from a scratch directory; each sweep must end with 16 FINISHED
 children under its one parent run.
 
-    python benchmarks/sweep_joblib.py [--jobs 16] [--workdir DIR] [--out result.json]
+    python benchmarks/sweep_joblib.py [--jobs 16] [--workdir DIR] [--out result.json] [OVERRIDE ...]
 """
 
 from __future__ import annotations
@@ -24,9 +24,9 @@ JOB = ["experiment=tiny", "tracking.log_model=false"]
 LAUNCHER_CLASS = {"basic": "BasicLauncher", "parallel": "JoblibLauncher"}  # parent's tag
 
 
-def sweep(launcher: str, n_jobs: int, uri: str, workdir: Path) -> dict:
+def sweep(launcher: str, n_jobs: int, uri: str, workdir: Path, extra: list[str]) -> dict:
     """Run one sweep as the ``ssprog`` console script; wall time and its parent's children."""
-    cmd = ["ssprog", "-m", *JOB, f"seed=range({n_jobs})", f"hydra/launcher={launcher}",
+    cmd = ["ssprog", "-m", *JOB, *extra, f"seed=range({n_jobs})", f"hydra/launcher={launcher}",
            f"tracking.tracking_uri={uri}", f"hydra.sweep.dir={workdir / launcher}"]
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, cwd=workdir, capture_output=True, text=True)
@@ -42,7 +42,10 @@ def sweep(launcher: str, n_jobs: int, uri: str, workdir: Path) -> dict:
     return {"launcher": launcher, "wall_s": round(wall, 2), "parent": parent.info.run_id,
             "parent_status": client.get_run(parent.info.run_id).info.status,
             "children": len(kids),
-            "children_finished": sum(k.info.status == "FINISHED" for k in kids)}
+            "children_finished": sum(k.info.status == "FINISHED" for k in kids),
+            # first child start -> last child end: the jobs alone, without process/worker start-up
+            "children_span_s": round((max(k.info.end_time for k in kids)
+                                      - min(k.info.start_time for k in kids)) / 1000, 2)}
 
 
 def main() -> None:
@@ -50,15 +53,17 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=16)
     ap.add_argument("--workdir", type=Path, default=None)
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("overrides", nargs="*", help="extra job overrides, e.g. trainer.max_epochs=20")
     args = ap.parse_args()
     workdir = args.workdir or Path(tempfile.mkdtemp(prefix="ssprog-bench-"))
     workdir.mkdir(parents=True, exist_ok=True)
     uri = f"sqlite:///{workdir.resolve() / 'mlflow.db'}"
     ensure_experiment(uri, "ssprog")  # the store exists before either sweep is timed
-    basic = sweep("basic", args.jobs, uri, workdir)
-    joblib = sweep("parallel", args.jobs, uri, workdir)
-    result = {"jobs": args.jobs, "job_overrides": JOB, "basic": basic, "joblib": joblib,
-              "speedup": round(basic["wall_s"] / joblib["wall_s"], 3),
+    basic = sweep("basic", args.jobs, uri, workdir, args.overrides)
+    joblib = sweep("parallel", args.jobs, uri, workdir, args.overrides)
+    result = {"jobs": args.jobs, "job_overrides": [*JOB, *args.overrides], "basic": basic,
+              "joblib": joblib, "speedup": round(basic["wall_s"] / joblib["wall_s"], 3),
+              "speedup_jobs_only": round(basic["children_span_s"] / joblib["children_span_s"], 3),
               "target": 1.6, "workdir": str(workdir)}
     text = json.dumps(result, indent=2)
     print(text)

@@ -226,6 +226,11 @@ def test_sigterm_marks_the_run_killed_and_keeps_the_checkpoint(tiny, store, monk
 
 def test_ctrl_c_then_resume_continues_the_same_run(tiny, store, monkeypatch):
     at_epoch_start(monkeypatch, 2, _interrupt("ctrl-c"))
+    # validation error made worse each epoch: the best epoch is 0, the last one 1, and the
+    # resume must start from the last
+    original = KoopmanLitModule.multistep_error
+    monkeypatch.setattr(KoopmanLitModule, "multistep_error",
+                        lambda self, *batch: original(self, *batch) + self.current_epoch)
     with pytest.raises(KeyboardInterrupt):
         run_job(compose_config([*tiny, *FAST]))
     run = only_run(store)

@@ -25,6 +25,8 @@ program:
     n_refine: 2
 model:
   horizon: 10  # multi-step loss over 50 time units; one epoch is ~54k windows
+optimizer:
+  lr: 3e-3  # the measured run's step (the IFFL-tuned default 1e-2 was not tried here)
 trainer:
   # bounded budget on a shared CPU; the measured run stopped early at epoch 22 (~25 s/epoch)
   max_epochs: 40

@@ -22,6 +22,8 @@ register()
 
 @hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="config")
 def _app(cfg: DictConfig) -> float:
+    import mlflow
+
     from ssprog.config.validate import ConfigError
     from ssprog.pipeline import run_job
     from ssprog.sweeps.tags import hydra_job_tags
@@ -35,6 +37,14 @@ def _app(cfg: DictConfig) -> float:
         if HydraConfig.get().mode == RunMode.MULTIRUN:
             raise  # an Exception: the sweep records this job as failed and runs the others
         raise SystemExit(2) from None
+    except KeyboardInterrupt as err:  # Ctrl-C / SIGTERM: the run is KILLED, say how to go on
+        run = mlflow.last_active_run()
+        if run is not None and HydraConfig.get().mode != RunMode.MULTIRUN:
+            print(f"ssprog: interrupted ({err or 'Ctrl-C'}): run {run.info.run_id} is KILLED; "
+                  f"continue it with the same overrides plus resume={run.info.run_id}",
+                  file=sys.stderr)
+            raise SystemExit(130) from None
+        raise
 
 
 def main() -> None:

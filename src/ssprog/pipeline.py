@@ -22,7 +22,7 @@ from ssprog import plotting, resume
 from ssprog.config.validate import Validated, validate
 from ssprog.data.datamodule import TrajectoryDataModule
 from ssprog.data.trajectories import Standardizer, split_trajectories
-from ssprog.evaluation import multistep_report
+from ssprog.evaluation import multistep_report, relative_errors
 from ssprog.models.serialize import save_model
 from ssprog.programming.conservation import ClassSteadyStateMap
 from ssprog.programming.solve import solve_program
@@ -177,10 +177,14 @@ def _run_stages(cfg: DictConfig, v: Validated, uri: str, run_id: str, out: Path,
     metrics.update({k: val for k, val in val_metrics.items() if k == "val_final_multistep_rel_err"})
     mlflow.log_metrics(metrics)
     tgrid = np.arange(test.X.shape[1]) * system.dt
-    err0 = np.linalg.norm(pred[0] - test.X[0]) / np.linalg.norm(test.X[0])
-    _log_fig(plotting.prediction_figure(tgrid, test.X[0], pred[0], system.state_names,
-                                        f"test trajectory 0: relative error {err0:.3%}"),
-             "prediction_vs_truth.png", out)
+    errs = relative_errors(pred, test.X)
+    for label, k in (("median", int(np.argsort(errs)[len(errs) // 2])),
+                     ("worst", int(np.argmax(errs)))):
+        _log_fig(plotting.prediction_figure(
+            tgrid, test.X[k], pred[k], system.state_names,
+            f"{label}-error test trajectory {k}: relative error {errs[k]:.2%} "
+            f"(mean over test: {errs.mean():.2%})"),
+            "prediction_vs_truth.png" if label == "median" else "prediction_worst.png", out)
     _log_fig(plotting.eigenvalue_figure(model.eigenvalues()), "eigenvalues.png", out)
 
     # 4. steady-state program

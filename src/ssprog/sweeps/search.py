@@ -13,8 +13,10 @@ from __future__ import annotations
 import json
 import logging
 import math
+import signal
 import sys
 import tempfile
+import threading
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -36,7 +38,7 @@ from ssprog.config.validate import ConfigError, validate
 from ssprog.sweeps import tags as T
 from ssprog.sweeps.parent import reopen, start_parent
 from ssprog.sweeps.report import report_parent
-from ssprog.tracking import _sigterm_as_interrupt, ensure_experiment, resolve_tracking_uri
+from ssprog.tracking import ensure_experiment, resolve_tracking_uri
 
 log = logging.getLogger("ssprog.search")
 Compose = Callable[[list[str]], DictConfig]
@@ -45,6 +47,33 @@ DONE = (TrialState.COMPLETE, TrialState.PRUNED)
 
 class TrialFailed(Exception):
     """A trial's job failed (e.g. no steady state); the study records it and goes on."""
+
+
+class StopOnSignal:
+    """Ctrl-C / SIGTERM raise KeyboardInterrupt at once; where Python drops it (it landed in a
+    finalizer, e.g. during garbage collection), the study stops after the current trial."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._old: dict[int, Any] = {}
+
+    def _handler(self, signum: int, frame: Any) -> None:
+        self.signum = signum
+        raise KeyboardInterrupt(f"signal {signum}")
+
+    def __enter__(self) -> StopOnSignal:
+        if threading.current_thread() is threading.main_thread():
+            self._old = {s: signal.signal(s, self._handler) for s in (signal.SIGINT,
+                                                                       signal.SIGTERM)}
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        for s, old in self._old.items():
+            signal.signal(s, old)
+
+    def __call__(self, study: optuna.Study, trial: optuna.trial.FrozenTrial) -> None:
+        if self.signum is not None:  # an Optuna callback, after every trial
+            raise KeyboardInterrupt(f"signal {self.signum}: stopped after trial {trial.number}")
 
 
 def suggest(trial: optuna.Trial, space: DictConfig) -> dict[str, Any]:
@@ -107,10 +136,11 @@ def _parent(client: MlflowClient, exp_id: str, study: optuna.Study, search: Dict
 
 
 def _requeue_interrupted(study: optuna.Study) -> None:
-    """Run trials cut short by Ctrl-C / SIGTERM again, once each, with the same parameters."""
+    """Run trials cut short by Ctrl-C / SIGTERM (failed trials whose job did not fail by itself)
+    again, once each, with the same parameters."""
     done = set(study.user_attrs.get("requeued", []))
     again = [t for t in study.get_trials(deepcopy=False, states=(TrialState.FAIL,))
-             if t.user_attrs.get("interrupted") and t.number not in done]
+             if not t.user_attrs.get("job_failed") and t.number not in done]
     for t in again:
         study.enqueue_trial(t.params, user_attrs={"retry_of": t.number})
     if again:
@@ -147,12 +177,14 @@ def _objective(search: DictConfig, job_overrides: list[str], compose: Compose, p
         except (ConfigError, ConnectionError):
             raise
         except Exception as err:
+            trial.set_user_attr("job_failed", f"{type(err).__name__}: {err}"[:500])
             raise TrialFailed(f"trial {trial.number}: {type(err).__name__}: {err}") from err
         run = mlflow.last_active_run()
         assert run is not None and run.data.tags.get(T.TRIAL) == str(trial.number)
         trial.set_user_attr("mlflow_run_id", run.info.run_id)
         value = run.data.metrics.get(search.metric)
         if value is None or not math.isfinite(value):
+            trial.set_user_attr("job_failed", f"metric {search.metric!r} not logged")
             raise TrialFailed(f"trial {trial.number}: metric {search.metric!r} not logged "
                               f"(or not finite) in run {run.info.run_id}")
         return float(value)
@@ -195,10 +227,10 @@ def run_search(search: DictConfig, job_overrides: list[str], compose: Compose) -
              search.n_trials, parent, uri)
     status = "FAILED"
     try:
-        with _sigterm_as_interrupt():
+        with StopOnSignal() as stop:
             study.optimize(_objective(search, job_overrides, compose, parent, client),
                            n_trials=max(search.n_trials - done, 0), timeout=search.timeout_s,
-                           catch=(TrialFailed,), gc_after_trial=True)
+                           catch=(TrialFailed,), callbacks=[stop], gc_after_trial=True)
         status = "FINISHED"
     except KeyboardInterrupt:
         status = "KILLED"

@@ -63,9 +63,12 @@ def fit_deepdmd(net: DeepKoopman, datamodule: TrajectoryDataModule, optimizer: C
     lit = KoopmanLitModule(net, optimizer, datamodule.x_scaler, scheduler=scheduler,
                            monitor=MONITOR)
     ckpt = ModelCheckpoint(dirpath=ckpt_dir, filename="best", monitor=MONITOR, mode="min",
-                           save_top_k=1, save_last=True)
+                           save_top_k=1)
+    # every epoch (save_last=True would only copy best.ckpt when it improves): what a resume
+    # continues from, so an interruption loses at most the epoch in progress
+    last = ModelCheckpoint(dirpath=ckpt_dir, filename="last", monitor=None, save_top_k=1)
     seen = _SeenException()
-    callbacks: list = [ckpt, seen, *extra_callbacks]
+    callbacks: list = [ckpt, last, seen, *extra_callbacks]
     patience = trainer_cfg.get("early_stopping_patience")
     if patience:
         callbacks.append(EarlyStopping(monitor=MONITOR, mode="min", patience=patience,
@@ -87,5 +90,5 @@ def fit_deepdmd(net: DeepKoopman, datamodule: TrajectoryDataModule, optimizer: C
     score = ckpt.best_model_score
     return {"best_val_multistep_rel_err": float(score) if score is not None else float("nan"),
             "epochs": trainer.current_epoch, "best_checkpoint": best,
-            "last_checkpoint": ckpt.last_model_path,
+            "last_checkpoint": last.best_model_path,
             "stopped_early": bool(patience) and trainer.current_epoch < trainer.max_epochs}
