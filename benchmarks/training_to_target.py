@@ -82,7 +82,8 @@ def main() -> None:
         print(f"target_not_reached epochs={len(clock.curve)} train_seconds="
               f"{clock.curve[-1][1]:.1f}")
     print(f"best_test_err={best[2]:.4f} at_epoch={best[0]} seconds={best[1]:.1f}")
-    print("seconds_per_epoch=%.2f" % np.mean(np.diff([0] + [c[1] for c in clock.curve])))
+    per_epoch = np.mean(np.diff([0] + [c[1] for c in clock.curve]))
+    print(f"seconds_per_epoch={per_epoch:.2f}")
 
 
 if __name__ == "__main__":

@@ -51,6 +51,17 @@ class RampInputsConfig:
 
 
 @dataclass
+class CsvConfig:
+    """Measured trajectories from a CSV file (long form; see ssprog.data.measured)."""
+
+    _target_: str = "ssprog.data.measured.read_trajectories_csv"
+    path: str = MISSING
+    trajectory_column: str = "trajectory"
+    time_column: str = "time"
+    dt_rtol: float = 1e-6
+
+
+@dataclass
 class DatasetConfig:
     """Data generation plus the trajectory-wise split and batching."""
 
@@ -68,6 +79,11 @@ class StepInputsDatasetConfig(DatasetConfig):
 @dataclass
 class RampInputsDatasetConfig(DatasetConfig):
     generator: RampInputsConfig = field(default_factory=RampInputsConfig)
+
+
+@dataclass
+class CsvDatasetConfig(DatasetConfig):
+    generator: CsvConfig = field(default_factory=CsvConfig)
 
 
 @dataclass
@@ -286,6 +302,7 @@ def register() -> None:
     cs.store(group="system", name="system_schema", node=SystemConfig)
     cs.store(group="dataset", name="step_inputs_schema", node=StepInputsDatasetConfig)
     cs.store(group="dataset", name="ramp_inputs_schema", node=RampInputsDatasetConfig)
+    cs.store(group="dataset", name="csv_schema", node=CsvDatasetConfig)
     cs.store(group="model", name="deepdmd_schema", node=DeepDMDConfig)
     cs.store(group="model", name="dmdc_schema", node=DMDcConfig)
     cs.store(group="model", name="edmdc_schema", node=EDMDcConfig)

@@ -91,6 +91,21 @@ def validate(cfg: DictConfig) -> Validated:
     _require(isinstance(system, System), "system._target_", "is not an ssprog System")
     d = cfg.dataset
     gen = d.generator
+    if "path" in gen:  # measured data: the file is read and checked before any work
+        from ssprog.data.measured import DataFileError, read_trajectories_csv
+
+        try:
+            data = read_trajectories_csv(system, **{k: v for k, v in gen.items()
+                                                    if k != "_target_"})
+        except DataFileError as err:
+            raise ConfigError(f"dataset.generator.path: {err}") from err
+        _require(data.n_trajectories - d.n_val - d.n_test >= 1, "dataset.n_test",
+                 f"n_val={d.n_val} + n_test={d.n_test} leave no training trajectory out of "
+                 f"the {data.n_trajectories} in {gen.path}")
+        if "horizon" in cfg.model:
+            _require(cfg.model.horizon <= data.n_steps, "model.horizon",
+                     f"{cfg.model.horizon} is longer than the trajectories in {gen.path} "
+                     f"({data.n_steps} transitions)")
     if "n_trajectories" in gen:
         _require(gen.n_trajectories >= 1, "dataset.generator.n_trajectories",
                  f"must be >= 1, got {gen.n_trajectories}")
