@@ -53,18 +53,21 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=16)
     ap.add_argument("--workdir", type=Path, default=None)
     ap.add_argument("--out", type=Path, default=None)
+    ap.add_argument("--joblib-first", action="store_true", help="time the joblib sweep first")
     ap.add_argument("overrides", nargs="*", help="extra job overrides, e.g. trainer.max_epochs=20")
     args = ap.parse_args()
     workdir = args.workdir or Path(tempfile.mkdtemp(prefix="ssprog-bench-"))
     workdir.mkdir(parents=True, exist_ok=True)
     uri = f"sqlite:///{workdir.resolve() / 'mlflow.db'}"
     ensure_experiment(uri, "ssprog")  # the store exists before either sweep is timed
-    basic = sweep("basic", args.jobs, uri, workdir, args.overrides)
-    joblib = sweep("parallel", args.jobs, uri, workdir, args.overrides)
+    order = ["parallel", "basic"] if args.joblib_first else ["basic", "parallel"]
+    timed = {launcher: sweep(launcher, args.jobs, uri, workdir, args.overrides)
+             for launcher in order}
+    basic, joblib = timed["basic"], timed["parallel"]
     result = {"jobs": args.jobs, "job_overrides": [*JOB, *args.overrides], "basic": basic,
               "joblib": joblib, "speedup": round(basic["wall_s"] / joblib["wall_s"], 3),
               "speedup_jobs_only": round(basic["children_span_s"] / joblib["children_span_s"], 3),
-              "target": 1.6, "workdir": str(workdir)}
+              "order": order, "target": 1.6, "workdir": str(workdir)}
     text = json.dumps(result, indent=2)
     print(text)
     if args.out:
