@@ -3,7 +3,13 @@ with the joblib launcher (``hydra/launcher=parallel``: 2 worker processes, 1 tor
 each), timed in one run from a scratch directory; each sweep must end with 16 FINISHED
 children under its one parent run.
 
-    python benchmarks/sweep_joblib.py [--jobs 16] [--workdir DIR] [--out result.json] [OVERRIDE ...]
+    python benchmarks/sweep_joblib.py [--jobs 16] [--job default|tiny] [--workdir DIR]
+                                      [--out result.json] [OVERRIDE ...]
+
+``--job default`` (the default) sweeps the default IFFL job (100 trajectories, deepDMD, x3
+program, true-ODE verification, figures) cut to 10 epochs: each job is ~15 s of real work, like
+a user's sweep. ``--job tiny`` sweeps the seconds-long smoke job (``experiment=tiny``), where
+the fixed costs (start-up, imports in every worker, the report) weigh most.
 """
 
 from __future__ import annotations
@@ -20,13 +26,14 @@ from mlflow.tracking import MlflowClient
 
 from ssprog.tracking import ensure_experiment
 
-JOB = ["experiment=tiny", "tracking.log_model=false"]
+JOBS = {"default": ["tracking.log_model=false", "trainer.max_epochs=10"],
+        "tiny": ["experiment=tiny", "tracking.log_model=false"]}
 LAUNCHER_CLASS = {"basic": "BasicLauncher", "parallel": "JoblibLauncher"}  # parent's tag
 
 
-def sweep(launcher: str, n_jobs: int, uri: str, workdir: Path, extra: list[str]) -> dict:
+def sweep(launcher: str, n_jobs: int, uri: str, workdir: Path, job: list[str]) -> dict:
     """Run one sweep as the ``ssprog`` console script; wall time and its parent's children."""
-    cmd = ["ssprog", "-m", *JOB, *extra, f"seed=range({n_jobs})", f"hydra/launcher={launcher}",
+    cmd = ["ssprog", "-m", *job, f"seed=range({n_jobs})", f"hydra/launcher={launcher}",
            f"tracking.tracking_uri={uri}", f"hydra.sweep.dir={workdir / launcher}"]
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, cwd=workdir, capture_output=True, text=True)
@@ -51,6 +58,7 @@ def sweep(launcher: str, n_jobs: int, uri: str, workdir: Path, extra: list[str])
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--jobs", type=int, default=16)
+    ap.add_argument("--job", choices=sorted(JOBS), default="default")
     ap.add_argument("--workdir", type=Path, default=None)
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--joblib-first", action="store_true", help="time the joblib sweep first")
@@ -61,10 +69,11 @@ def main() -> None:
     uri = f"sqlite:///{workdir.resolve() / 'mlflow.db'}"
     ensure_experiment(uri, "ssprog")  # the store exists before either sweep is timed
     order = ["parallel", "basic"] if args.joblib_first else ["basic", "parallel"]
-    timed = {launcher: sweep(launcher, args.jobs, uri, workdir, args.overrides)
+    job = [*JOBS[args.job], *args.overrides]
+    timed = {launcher: sweep(launcher, args.jobs, uri, workdir, job)
              for launcher in order}
     basic, joblib = timed["basic"], timed["parallel"]
-    result = {"jobs": args.jobs, "job_overrides": [*JOB, *args.overrides], "basic": basic,
+    result = {"jobs": args.jobs, "job_overrides": job, "basic": basic,
               "joblib": joblib, "speedup": round(basic["wall_s"] / joblib["wall_s"], 3),
               "speedup_jobs_only": round(basic["children_span_s"] / joblib["children_span_s"], 3),
               "order": order, "target": 1.6, "workdir": str(workdir)}

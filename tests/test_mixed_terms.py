@@ -188,6 +188,21 @@ def test_stability_penalty_bounds_the_bilinear_spectral_radius():
         DeepKoopman(3, 2, mixed="full", stability_weight=1.0)
 
 
+def test_plain_mixed_override_gets_the_stable_bilinear_defaults():
+    """`model.mixed=sep_ux` on the default model: u itself in the products and the rho(A(u))
+    penalty on (the settings without which it diverged); the additive model has neither."""
+    from hydra.utils import instantiate
+
+    for overrides, weight in (([], 0.0), (["model.mixed=sep_ux"], 10.0)):
+        cfg = compose_config(overrides)
+        validate(cfg)
+        net = instantiate(cfg.model, _convert_="all")
+        assert net.stability_weight == weight
+        if weight:
+            assert net.mixed_inputs == 2 and net.Kxu.shape == (net.nl, 2 * net.nl)
+    assert DeepKoopman(3, 2, mixed="sep_ux", stability_weight=0.0).stability_weight == 0.0
+
+
 def test_program_keys_are_validated(tiny):
     with pytest.raises(ConfigError, match="program.stability_margin"):
         validate(compose_config([*tiny, "program.stability_margin=1.5"]))

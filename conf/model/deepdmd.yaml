@@ -12,7 +12,9 @@ width: 64
 depth: 2
 activation: elu
 input_constant: true
-mixed: none
+mixed: none  # none | sep_ux | sep_xu | full (see experiments/mixed_terms)
+mixed_inputs: ${.n_inputs}  # separable forms: products with u itself (null: all of psi_u)
+stability_weight: null  # null: 10 for sep_ux (rho(A(u)) penalty), 0 otherwise
 horizon: 20
 multistep_weight: 1.0
 lambda1: 0.0

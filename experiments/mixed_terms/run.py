@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import tempfile
 import time
 from pathlib import Path
 
@@ -26,17 +25,8 @@ import mlflow  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 import torch  # noqa: E402
-from hydra import compose, initialize_config_dir  # noqa: E402
-from hydra.core.global_hydra import GlobalHydra  # noqa: E402
 
-from ssprog.cli import CONF_DIR  # noqa: E402
-from ssprog.config.validate import build_objective, validate  # noqa: E402
-from ssprog.models.serialize import load_model  # noqa: E402
-from ssprog.pipeline import run_job  # noqa: E402
-from ssprog.programming.solve import solve_program  # noqa: E402
-from ssprog.programming.steady_state import SteadyStateMap  # noqa: E402
-from ssprog.tracking import ensure_experiment, resolve_tracking_uri, tracked_run  # noqa: E402
-from ssprog.verification import steady_state_or_raise, true_optimum  # noqa: E402
+from ssprog.comparison import Parent, compose_job, job_model, parent_run, program_target  # noqa: E402,E501
 
 FORMS = ("none", "sep_ux", "sep_xu", "full")
 EXTRA_TARGETS = ("x0", "x4")  # programmed again on each trained model; x3 is the job's own
@@ -44,62 +34,30 @@ ACCURATE = 0.05  # the paper reports ~5% 99-step error for its additive model
 REGRET_OK = 1e-3
 
 
-def compose_job(overrides: list[str]):
-    GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        return compose(config_name="config", overrides=overrides)
-
-
-def extra_regret(cfg, run_id: str, uri: str, target: str) -> float:
-    """Regret on the true ODE of the job's trained model, programmed for another state."""
-    cfg.program.target = target
-    v = validate(cfg)
-    with tempfile.TemporaryDirectory() as tmp:
-        path = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path="model/koopman.pt",
-                                                   tracking_uri=uri, dst_path=tmp)
-        model = load_model(path)
-    p, vc, system = cfg.program, cfg.program.verify, v.system
-    ss = SteadyStateMap(model, newton_tol=p.newton_tol, newton_maxiter=p.newton_maxiter)
-    obj = build_objective(p, system)
-    prog = solve_program(ss, obj, system.input_bounds, constraints=ss.constraints(
-        p.stability_margin), n_grid=p.n_grid, n_best=p.n_best)
-    x = steady_state_or_raise(system, prog.u_star, system.x0, tol=vc.tol, max_time=vc.max_time)
-    opt = true_optimum(system, obj, system.x0, n_grid=vc.true_grid, n_refine=vc.n_refine,
-                       tol=vc.tol, max_time=vc.max_time)
-    return obj.regret(opt.value, float(obj.value(x)))
-
-
-def one_job(form: str, seed: int, args, parent_id: str, uri: str) -> dict:
+def one_job(form: str, seed: int, args, parent: Parent) -> dict:
+    """Train, program and verify one form as a nested child; x0 / x4 programmed on its model."""
+    name = f"{form}-seed{seed}"
     overrides = [f"model.mixed={form}", f"seed={seed}", f"torch_threads={args.threads}",
                  f"trainer.max_time=00:00:{args.max_time // 60:02d}:{args.max_time % 60:02d}",
-                 f"tracking.tracking_uri={uri}", f"tracking.experiment_name={args.experiment}",
-                 f"tracking.parent_run_id={parent_id}", f"tracking.run_name={form}-seed{seed}",
                  "tracking.log_model=false", "trainer.enable_progress_bar=false",
                  *args.overrides]
     row = {"form": form, "seed": seed, "load_avg_1min": os.getloadavg()[0]}
-    cfg = compose_job(overrides)
     t0 = time.perf_counter()
-    try:
-        row["test_err"] = run_job(cfg)
-        row["status"] = "ok"
-    except Exception as err:  # the child run is FAILED with the error tagged; go on
-        row.update(status=f"FAILED: {type(err).__name__}: {str(err).splitlines()[0][:120]}")
+    row["status"], child = parent.run_job(overrides, name)
     row["job_s"] = time.perf_counter() - t0
-    client = mlflow.MlflowClient(uri)
-    (child,) = client.search_runs(
-        [client.get_experiment_by_name(args.experiment).experiment_id],
-        f"tags.mlflow.parentRunId = '{parent_id}' and tags.mlflow.runName = '{form}-seed{seed}'")
     m = child.data.metrics
     row.update(run_id=child.info.run_id, train_s=m.get("time_fit_s"), epochs=m.get("epochs"),
-               test_err=m.get("test_multistep_rel_err", row.get("test_err")),
+               test_err=m.get("test_multistep_rel_err"),
                test_err_max=m.get("test_multistep_rel_err_max"),
                regret_x3=m.get("regret"), rho_at_u_star=m.get("spectral_radius_at_u_star"),
                relift_gap=m.get("relift_gap"), program_s=m.get("time_program_s"))
     if row["status"] == "ok":
+        cfg = compose_job([*overrides, *parent.job_overrides(name)])
+        model = job_model(parent.uri, row["run_id"])
         for target in EXTRA_TARGETS:
             try:
-                row[f"regret_{target}"] = extra_regret(compose_job(overrides), row["run_id"],
-                                                       uri, target)
+                row[f"regret_{target}"] = program_target(cfg, model, target,
+                                                         args.optima)["regret"]
             except Exception as err:
                 row[f"regret_{target}"] = float("nan")
                 row["status"] = f"ok; {target}: {type(err).__name__}: {err}"[:160]
@@ -173,41 +131,31 @@ def main() -> None:
     ap.add_argument("overrides", nargs="*", help="Hydra overrides for every job")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    uri = resolve_tracking_uri(args.tracking_uri)
-    exp_id = ensure_experiment(uri, args.experiment)
-    mlflow.set_tracking_uri(uri)
     args.out.mkdir(parents=True, exist_ok=True)
-    # the parent is created inactive: each job starts (and ends) its own active run
-    client = mlflow.MlflowClient(uri)
-    pid = client.create_run(exp_id, run_name="mixed_terms").info.run_id
-    for key, val in {"forms": ",".join(args.forms), "seeds": str(args.seeds),
-                     "max_time_s": args.max_time, "threads": args.threads,
-                     "overrides": " ".join(args.overrides)}.items():
-        client.log_param(pid, key, val)
-    try:
-        rows = [one_job(f, s, args, pid, uri) for s in args.seeds for f in args.forms]
-    except BaseException as err:
-        client.set_tag(pid, "error", f"{type(err).__name__}: {err}"[:5000])
-        client.set_terminated(pid, "KILLED" if isinstance(err, KeyboardInterrupt) else "FAILED")
-        raise
-    with tracked_run(exp_id, run_id=pid):
-        table = pd.DataFrame(rows)
-        table.to_csv(args.out / "mixed_terms.csv", index=False)
-        cols = ["form", "seed", "test_err", "test_err_max", "regret_x3", "regret_x0",
-                "regret_x4", "train_s", "epochs", "load_avg_1min", "rho_at_u_star", "relift_gap",
-                "status"]
-        md = table[[c for c in cols if c in table]].to_markdown(index=False, floatfmt=".4g")
-        text = verdict(table)
-        (args.out / "mixed_terms.md").write_text(f"{md}\n\n{text}\n")
-        bar_plot(table, args.out / "mixed_terms.png")
-        for name in ("mixed_terms.csv", "mixed_terms.md"):
-            mlflow.log_artifact(str(args.out / name))
-        mlflow.log_artifact(str(args.out / "mixed_terms.png"), artifact_path="figures")
-        for form, grp in table.groupby("form"):
-            mlflow.log_metrics({f"{form}_{c}": float(grp[c].mean()) for c in
-                                ("test_err", "regret_x3", "train_s") if c in grp})
-        mlflow.set_tag("verdict", text)
-        print(md, "\n\n" + text)
+    args.optima = {}  # true optima per target, shared by all jobs (same system and settings)
+    params = {"forms": ",".join(args.forms), "seeds": str(args.seeds),
+              "max_time_s": args.max_time, "threads": args.threads,
+              "overrides": " ".join(args.overrides)}
+    with parent_run(args.tracking_uri, args.experiment, "mixed_terms", params) as parent:
+        rows = [one_job(f, s, args, parent) for s in args.seeds for f in args.forms]
+        with mlflow.start_run(run_id=parent.run_id):  # the table goes into the parent
+            table = pd.DataFrame(rows)
+            table.to_csv(args.out / "mixed_terms.csv", index=False)
+            cols = ["form", "seed", "test_err", "test_err_max", "regret_x3", "regret_x0",
+                    "regret_x4", "train_s", "epochs", "load_avg_1min", "rho_at_u_star",
+                    "relift_gap", "status"]
+            md = table[[c for c in cols if c in table]].to_markdown(index=False, floatfmt=".4g")
+            text = verdict(table)
+            (args.out / "mixed_terms.md").write_text(f"{md}\n\n{text}\n")
+            bar_plot(table, args.out / "mixed_terms.png")
+            for name in ("mixed_terms.csv", "mixed_terms.md"):
+                mlflow.log_artifact(str(args.out / name))
+            mlflow.log_artifact(str(args.out / "mixed_terms.png"), artifact_path="figures")
+            for form, grp in table.groupby("form"):
+                mlflow.log_metrics({f"{form}_{c}": float(grp[c].mean()) for c in
+                                    ("test_err", "regret_x3", "train_s") if c in grp})
+            mlflow.set_tag("verdict", text)
+            print(md, "\n\n" + text)
 
 
 if __name__ == "__main__":

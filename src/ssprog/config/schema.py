@@ -106,7 +106,8 @@ class DeepDMDConfig:
     multistep_weight: float = 1.0
     lambda1: float = 0.0
     lambda2: float = 0.0
-    stability_weight: float = 0.0  # sep_ux: penalty on rho(A(u)) > stability_radius
+    stability_weight: float | None = None  # sep_ux: penalty on rho(A(u)) > stability_radius
+    # (null: 10 for sep_ux, 0 otherwise)
     stability_radius: float = 0.98
 
 
@@ -115,13 +116,17 @@ class ObservableConfig:
     """One EDMD feature map (`ssprog.models.dictionaries.build_features`); the rbf keys are
     read only by kind=rbf, degree only by the polynomial kinds."""
 
-    kind: str = "monomials"  # identity | monomials | hermite | legendre | rbf
+    kind: str = "monomials"  # identity | monomials | hermite | legendre | rbf | hill
     degree: int = 2
+    interactions: bool = True  # polynomials: false keeps only univariate terms p_k(z_i)
     rbf: str = "gaussian"  # gaussian | thinplate
     n_centres: int = 10
     centres: str = "kmeans"  # kmeans | random
     width: float = 1.0
     seed: int = 0
+    K: list[float] = field(default_factory=lambda: [0.1, 1.0, 10.0])  # hill: physical units
+    hill: float = 1.0  # hill: exponent
+    form: str = "repressing"  # hill: repressing K^h/(K^h+x^h) | activating x^h/(K^h+x^h)
 
 
 @dataclass
@@ -151,6 +156,8 @@ class EDMDcConfig:
     mixed: str = "none"  # none | sep_ux (bilinear, u-major) | sep_xu
     alpha: float = 0.0  # Tikhonov
     rank: int | None = None  # truncated SVD
+    mixed_inputs: int | None = None  # bilinear forms: first k psi_u features (null: all)
+    alpha_mixed: float | None = None  # bilinear forms: Tikhonov weight of Kxu (null: alpha)
 
 
 @dataclass

@@ -10,6 +10,7 @@ from torch import nn
 from ssprog.data.trajectories import Standardizer
 from ssprog.models.koopman import MIXED_FORMS, KoopmanModel, mixed_features
 
+DEFAULT_STABILITY_WEIGHT = 10.0  # sep_ux without it diverged on the IFFL at lr 1e-2
 ACTIVATIONS = {"relu": nn.ReLU, "elu": nn.ELU, "tanh": nn.Tanh, "gelu": nn.GELU,
                "silu": nn.SiLU, "softplus": nn.Softplus}
 
@@ -57,7 +58,8 @@ class DeepKoopman(nn.Module):
     term (k = n_inputs: u itself; None: all of psi_u); K_xu starts at zero, so training starts
     from the additive model. For ``sep_ux``, ``stability_weight`` adds a penalty on a smooth
     upper bound of rho(A(u)) above ``stability_radius``, at the batch's inputs and the corners
-    of their box, so that the bilinear model stays stable on unseen inputs."""
+    of their box, so that the bilinear model stays stable on unseen inputs (None: on, with
+    weight `DEFAULT_STABILITY_WEIGHT`, for ``sep_ux``; off otherwise)."""
 
     def __init__(
         self,
@@ -76,7 +78,7 @@ class DeepKoopman(nn.Module):
         multistep_weight: float = 1.0,
         lambda1: float = 0.0,
         lambda2: float = 0.0,
-        stability_weight: float = 0.0,
+        stability_weight: float | None = None,
         stability_radius: float = 0.98,
     ) -> None:
         super().__init__()
@@ -87,6 +89,8 @@ class DeepKoopman(nn.Module):
         self.n_states, self.n_inputs = n_states, n_inputs
         self.mixed, self.horizon = mixed, horizon
         self.multistep_weight, self.lambda1, self.lambda2 = multistep_weight, lambda1, lambda2
+        if stability_weight is None:  # auto: the penalty is what keeps sep_ux stable
+            stability_weight = DEFAULT_STABILITY_WEIGHT if mixed == "sep_ux" else 0.0
         if stability_weight > 0 and mixed != "sep_ux":
             raise ValueError("model.stability_weight: only for model.mixed=sep_ux, whose "
                              "transition A(u) does not depend on the state")
