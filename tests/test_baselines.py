@@ -16,7 +16,7 @@ from ssprog.comparison import job_model, parent_run, program_target
 from ssprog.config.validate import ConfigError, validate
 from ssprog.data.generators import step_inputs
 from ssprog.data.trajectories import Standardizer, TrajectoryData
-from ssprog.models.dictionaries import RBF, Polynomial, StateInclusive, build_features
+from ssprog.models.dictionaries import RBF, Hill, Polynomial, StateInclusive, build_features
 from ssprog.models.dmdc import DMDc, solve_lstsq
 from ssprog.models.edmdc import EDMDc
 from ssprog.models.serialize import load_model, save_model
@@ -104,6 +104,8 @@ def test_solve_lstsq_options():
     ridge = np.linalg.solve(G.T @ G + 0.3 * np.eye(5), G.T @ Y)
     assert np.allclose(solve_lstsq(G, Y, alpha=0.3), ridge)
     assert np.linalg.matrix_rank(solve_lstsq(G, Y, rank=1)) == 1
+    w = np.array([0.0, 0.1, 1.0, 10.0, 0.5])  # one Tikhonov weight per regressor
+    assert np.allclose(solve_lstsq(G, Y, alpha=w), np.linalg.solve(G.T @ G + np.diag(w), G.T @ Y))
     with pytest.raises(ValueError, match="model.rank"):
         solve_lstsq(G, Y, rank=9)
 
@@ -197,13 +199,94 @@ def test_state_inclusive_lifting_and_rbf():
         build_features([{"kind": "fourier"}], 3, "x_obs")
 
 
+def test_univariate_polynomials_and_hill_features():
+    uni = Polynomial(5, 4, interactions=False)
+    assert uni.n_features == 5 * 3
+    z = torch.tensor([[2.0, -1.0, 0.5, 3.0, 1.0]], dtype=torch.float64)
+    assert torch.allclose(uni(z)[0, :5], z[0] ** 2)  # no cross terms: z_i^2, then z_i^3, ...
+    assert torch.allclose(uni(z)[0, 10:], z[0] ** 4)
+    # Hill functions act on physical x = z * std + mean, coordinate-major, clipped at x = 0
+    xs = Standardizer(mean=np.array([1.0, 2.0]), std=np.array([2.0, 0.5]))
+    rep = build_features([{"kind": "hill", "K": [1.0, 4.0]}], 2).fit(np.zeros((3, 2)), xs)
+    act = Hill(2, K=[1.0, 4.0], hill=2.0, form="activating").fit(np.zeros((3, 2)), xs)
+    x = np.array([[1.0, 4.0], [-3.0, 0.0]])
+    out_r, out_a = (f(torch.as_tensor(xs.transform(x))).numpy() for f in (rep, act))
+    assert out_r.shape == out_a.shape == (2, 4)
+    assert np.allclose(out_r[0], [1 / 2, 4 / 5, 1 / 5, 1 / 2])  # K / (K + x)
+    assert np.allclose(out_a[0], [1 / 2, 1 / 17, 16 / 17, 1 / 2])  # x^2 / (K^2 + x^2)
+    assert np.allclose(out_r[1], 1.0) and np.allclose(out_a[1], 0.0)  # x <= 0 counts as 0
+    lift = StateInclusive(Hill(2, K=[1.0]), constant=True)
+    zz = torch.randn(4, 3, 2, dtype=torch.float64)
+    assert lift(zz).shape == (4, 3, 2 + 2 + 1) and torch.equal(lift(zz)[..., :2], zz)
+    for spec, key in (({"kind": "hill", "form": "both"}, "form"), ({"kind": "hill", "K": [0.0]},
+                                                                     "K")):
+        with pytest.raises(ValueError, match=rf"x_obs\[0\]\.{key}"):
+            build_features([spec], 2, "x_obs")
+
+
+def test_bilinear_edmdc_with_hill_dictionary_recovers_hill_system():
+    """x0+ = x0, x1+ = c x1 + d u K/(K + x0) + e u^2 with K = 2: the Hill grid contains the
+    true nonlinearity and ``mixed_inputs=1`` puts u (not u^2) in the products, so the state
+    rows of the blocks are recovered and multi-step predictions are exact."""
+    c, d, e, K = 0.7, 0.4, -0.05, 2.0
+
+    def step(x, u):
+        return np.stack([x[:, 0], c * x[:, 1] + d * u[:, 0] * K / (K + x[:, 0])
+                         + e * u[:, 0] ** 2], -1)
+
+    data = simulate(step, RNG.uniform(0, 5, (8, 2)), RNG.uniform(0, 3, (8, 12, 1)))
+    hill = [{"kind": "hill", "K": [0.5, 2.0, 8.0]}]
+    mono = [{"kind": "monomials", "degree": 2}]
+    ident = Standardizer.identity(2), Standardizer.identity(1)
+    est = EDMDc(2, 1, hill, mono, mixed="sep_ux", mixed_inputs=1)
+    est.fit(data, *ident)
+    model = est.to_koopman(*ident)
+    # psi_x = [x0, x1, g_.5(x0), g_.5(x1), g_2(x0), ...] (coordinate-major: x0's three first)
+    assert model.Kxu.shape == (8, 8 * 3) and torch.all(model.Kxu[:, 8:] == 0)
+    kxu_u = np.zeros(8)
+    kxu_u[3] = d  # g_2(x0) times u
+    assert np.allclose(model.Kxu[1, :8].numpy(), kxu_u, atol=1e-8)
+    assert np.allclose(model.Kx[:2].numpy(), np.eye(8)[:2] * [[1], [c]], atol=1e-8)
+    assert np.allclose(model.Ku[:2].numpy(), [[0, 0, 0], [0, e, 0]], atol=1e-8)
+    fresh = simulate(step, RNG.uniform(0, 5, (3, 2)), RNG.uniform(0, 3, (3, 30, 1)))
+    xs, us = scalers(data)  # also exact in standardised coordinates
+    est.fit(data, xs, us)
+    assert np.allclose(est.to_koopman(xs, us).predict(fresh.X[:, 0], fresh.U), fresh.X,
+                       atol=1e-7)
+    poly = EDMDc(2, 1, mono, mono, mixed="sep_ux", mixed_inputs=1)  # no Hill: not exact
+    poly.fit(data, xs, us)
+    assert np.abs(poly.to_koopman(xs, us).predict(fresh.X[:, 0], fresh.U) - fresh.X).max() > 1e-3
+    with pytest.raises(ValueError, match="model.mixed_inputs"):
+        EDMDc(2, 1, hill, mono, mixed="sep_ux", mixed_inputs=4)
+
+
+def test_edmdc_alpha_mixed_penalises_only_the_bilinear_block():
+    system = IFFL(input_low=0, input_high=10, dt=0.2, x0=[0] * 5)
+    data = step_inputs(system, n_trajectories=6, n_steps=15, seed=2)
+    xs, us = scalers(data)
+    mono = [{"kind": "monomials", "degree": 2}]
+    additive = EDMDc(5, 2, mono, mono)
+    additive.fit(data, xs, us)
+    tied = EDMDc(5, 2, mono, mono, mixed="sep_ux", mixed_inputs=2, alpha=1e-3)
+    tied.fit(data, xs, us)
+    frozen = EDMDc(5, 2, mono, mono, mixed="sep_ux", mixed_inputs=2, alpha_mixed=1e12)
+    frozen.fit(data, xs, us)
+    assert tied.alpha_mixed == 1e-3 and torch.abs(tied.Kxu).max() > 1e-2
+    assert torch.abs(frozen.Kxu).max() < 1e-8  # Kxu pinned to 0: the additive fit remains
+    for name in ("Kx", "Ku"):
+        assert torch.allclose(getattr(frozen, name), getattr(additive, name), atol=1e-6)
+    with pytest.raises(ValueError, match="model.alpha_mixed"):
+        EDMDc(5, 2, mono, mono, alpha_mixed=1.0)  # no bilinear block to penalise
+
+
 def test_edmdc_save_load_roundtrip(tmp_path):
     system = IFFL(input_low=0, input_high=10, dt=0.2, x0=[0] * 5)
     data = step_inputs(system, n_trajectories=6, n_steps=15, seed=1)
     xs, us = scalers(data)
     kwargs = {"n_states": 5, "n_inputs": 2,
-              "x_observables": [{"kind": "rbf", "n_centres": 4}],
-              "u_observables": [{"kind": "legendre", "degree": 2}], "mixed": "sep_ux"}
+              "x_observables": [{"kind": "rbf", "n_centres": 4}, {"kind": "hill", "K": [1.0]}],
+              "u_observables": [{"kind": "legendre", "degree": 2}], "mixed": "sep_ux",
+              "mixed_inputs": 2}
     est = EDMDc(**kwargs)
     est.fit(data, xs, us)
     save_model(est, xs, us, tmp_path / "m.pt", kwargs)
@@ -212,16 +295,17 @@ def test_edmdc_save_load_roundtrip(tmp_path):
     assert np.array_equal(a, b)
 
 
-def test_bad_baseline_config_names_the_key():
-    cfg = compose_config(["model=edmdc", "model.x_observables=[{kind: fourier}]"])
-    with pytest.raises(ConfigError, match=r"^model\.x_observables\[0\]\.kind"):
-        validate(cfg)
-    cfg = compose_config(["model=edmdc_bilinear", "model.mixed=full"])
-    with pytest.raises(ConfigError, match=r"^model\.mixed"):
-        validate(cfg)
-    cfg = compose_config(["model=dmdc", "model.rank=0"])
-    with pytest.raises(ConfigError, match=r"^model\.rank"):
-        validate(cfg)
+@pytest.mark.parametrize("overrides,key", [
+    (["model=edmdc", "model.x_observables=[{kind: fourier}]"], r"model\.x_observables\[0\]\.kind"),
+    (["model=edmdc_bilinear", "model.mixed=full"], r"model\.mixed"),
+    (["model=dmdc", "model.rank=0"], r"model\.rank"),
+    (["model=edmdc_bilinear", "model.mixed_inputs=0"], r"model\.mixed_inputs"),
+    (["model=edmdc_bilinear_hill", "model.x_observables.0.K=[-1.0]"],
+     r"model\.x_observables\[0\]\.K"),
+])
+def test_bad_baseline_config_names_the_key(overrides, key):
+    with pytest.raises(ConfigError, match=rf"^{key}"):
+        validate(compose_config(overrides))
 
 
 def test_dmdc_pipeline_run_notes_the_vertex(store, tmp_path):

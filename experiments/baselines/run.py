@@ -1,6 +1,7 @@
-"""Baselines side by side: DMDc, EDMDc with three dictionaries, bilinear EDMDc and deepDMD
-(additive and sep_ux) fitted on the same data and seed through the ordinary pipeline, each
-programmed for x3 (the job's target) and again for x0 and x4, verified on the true ODE.
+"""Baselines side by side: DMDc, EDMDc with four dictionaries, bilinear EDMDc (two generic
+dictionaries and a Hill one) and deepDMD (additive and sep_ux) fitted on the same data and
+seed through the ordinary pipeline, each programmed for x3 (the job's target) and again for x0
+and x4, verified on the true ODE.
 
     python experiments/baselines/run.py [--out DIR] [--tracking-uri URI] [--seed 0]
         [--deepdmd-max-time 120] [--models dmdc edmdc_rbf ...] [overrides ...]
@@ -31,7 +32,10 @@ MODELS = {
     "edmdc_monomials": ["model=edmdc"],
     "edmdc_hermite": ["model=edmdc_hermite"],
     "edmdc_rbf": ["model=edmdc_rbf"],
+    "edmdc_univariate": ["model=edmdc_univariate"],
     "edmdc_bilinear": ["model=edmdc_bilinear"],
+    "edmdc_bilinear_univariate": ["model=edmdc_bilinear_univariate"],
+    "edmdc_bilinear_hill": ["model=edmdc_bilinear_hill"],
     "deepdmd": ["model=deepdmd"],
     "deepdmd_sep_ux": ["model=deepdmd", "model.mixed=sep_ux"],
     # not in the default set: their data differ (20 extra unforced trajectories, another split)

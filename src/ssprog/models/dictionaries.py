@@ -3,8 +3,8 @@
 A feature map takes scaled coordinates z (..., d) to features (..., F); maps compose with ``+``.
 `StateInclusive` wraps one into the paper's state-inclusive lifting psi(z) = [z; phi(z) (; 1)].
 Feature maps never emit the constant or the degree-1 terms themselves (those are z), so the
-composition is free of duplicated columns. Fitted data (RBF centres) live in buffers, so the
-owning estimator's ``state_dict`` holds them.
+composition is free of duplicated columns. Fitted data (RBF centres, the physical units of
+`Hill`) live in buffers, so the owning estimator's ``state_dict`` holds them.
 """
 
 from __future__ import annotations
@@ -18,9 +18,12 @@ from numpy.polynomial import hermite_e, legendre
 from scipy.cluster.vq import kmeans2
 from torch import nn
 
+from ssprog.data.trajectories import Standardizer
+
 POLY_FAMILIES = {"monomials": None, "hermite": hermite_e.herme2poly, "legendre": legendre.leg2poly}
 RBF_KINDS = ("gaussian", "thinplate")
 CENTRE_METHODS = ("kmeans", "random")
+HILL_FORMS = ("repressing", "activating")
 
 
 class FeatureMap(nn.Module):
@@ -33,8 +36,9 @@ class FeatureMap(nn.Module):
         """Number of output features F."""
         raise NotImplementedError
 
-    def fit(self, z: np.ndarray) -> FeatureMap:
-        """Fit data-dependent parts (default: nothing to fit)."""
+    def fit(self, z: np.ndarray, scaler: Standardizer | None = None) -> FeatureMap:
+        """Fit data-dependent parts on scaled data z (default: nothing to fit); ``scaler`` is
+        the map z = (x - mean) / std, for features defined in physical units."""
         return self
 
     def __add__(self, other: FeatureMap) -> Concat:
@@ -57,9 +61,9 @@ class Concat(FeatureMap):
     def n_features(self) -> int:
         return sum(p.n_features for p in self.parts)
 
-    def fit(self, z: np.ndarray) -> Concat:
+    def fit(self, z: np.ndarray, scaler: Standardizer | None = None) -> Concat:
         for p in self.parts:
-            p.fit(z)
+            p.fit(z, scaler)
         return self
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
@@ -72,10 +76,12 @@ class Polynomial(FeatureMap):
     """Tensor-product polynomials prod_i p_{k_i}(z_i) of total degree 2..``degree``.
 
     ``family`` picks p_k: ``monomials`` (z^k), ``hermite`` (probabilists' He_k) or ``legendre``
-    (P_k); the power-basis coefficients come from ``numpy.polynomial``.
+    (P_k); the power-basis coefficients come from ``numpy.polynomial``. ``interactions=False``
+    keeps only the univariate terms p_k(z_i), k = 2..degree (d (degree - 1) features).
     """
 
-    def __init__(self, n_in: int, degree: int = 2, family: str = "monomials") -> None:
+    def __init__(self, n_in: int, degree: int = 2, family: str = "monomials",
+                 interactions: bool = True) -> None:
         super().__init__()
         if family not in POLY_FAMILIES:
             raise ValueError(f"observables.kind: unknown polynomial family {family!r} "
@@ -89,7 +95,8 @@ class Polynomial(FeatureMap):
             c = np.eye(degree + 1)[k] if to_power is None else to_power(np.eye(k + 1)[k])
             coef[k, : len(c)] = c
         exps = [np.bincount(c, minlength=n_in) for d in range(2, degree + 1)
-                for c in itertools.combinations_with_replacement(range(n_in), d)]
+                for c in itertools.combinations_with_replacement(range(n_in), d)
+                if interactions or len(set(c)) == 1]
         self.register_buffer("coef", torch.as_tensor(coef, dtype=torch.float64), persistent=False)
         self.register_buffer("exponents", torch.as_tensor(np.array(exps, int).reshape(-1, n_in)),
                              persistent=False)
@@ -132,7 +139,7 @@ class RBF(FeatureMap):
     def n_features(self) -> int:
         return int(self.centres.shape[0])
 
-    def fit(self, z: np.ndarray) -> RBF:
+    def fit(self, z: np.ndarray, scaler: Standardizer | None = None) -> RBF:
         z = np.unique(np.asarray(z, float).reshape(-1, self.n_in), axis=0)
         k = self.n_features
         if len(z) < k:
@@ -152,6 +159,48 @@ class RBF(FeatureMap):
         return 0.5 * torch.xlogy(r2, r2)  # r^2 log r, 0 at r = 0
 
 
+class Hill(FeatureMap):
+    """Saturating (Hill / Michaelis-Menten) functions of every physical coordinate x_i:
+    K^h / (K^h + x_i^h) (``repressing``) or x_i^h / (K^h + x_i^h) (``activating``), for each K
+    of the grid ``K`` (physical units, one grid for all coordinates), Hill exponent h.
+
+    x = z * std + mean comes from the scaler given to ``fit`` (kept in buffers); x is clipped
+    at 0, so a rollout that overshoots below 0 meets no pole. The two forms sum to 1, so next to
+    a constant observable only one of them adds anything: one form per map.
+    """
+
+    def __init__(self, n_in: int, K: Sequence[float] = (0.1, 1.0, 10.0), hill: float = 1.0,
+                 form: str = "repressing") -> None:
+        super().__init__()
+        K = np.array([float(k) for k in ([K] if np.isscalar(K) else K)])
+        if form not in HILL_FORMS:
+            raise ValueError(f"observables.form: unknown {form!r} (known: {list(HILL_FORMS)})")
+        if not len(K) or not np.all(K > 0) or not hill > 0:
+            raise ValueError(f"observables.K: need a non-empty grid of K > 0 and hill > 0, got "
+                             f"K={K.tolist()}, hill={hill}")
+        self.n_in, self.hill, self.form = n_in, float(hill), form
+        self.register_buffer("K", torch.as_tensor(K, dtype=torch.float64), persistent=False)
+        self.register_buffer("mean", torch.zeros(n_in, dtype=torch.float64))
+        self.register_buffer("std", torch.ones(n_in, dtype=torch.float64))
+
+    @property
+    def n_features(self) -> int:
+        return self.n_in * int(self.K.shape[0])
+
+    def fit(self, z: np.ndarray, scaler: Standardizer | None = None) -> Hill:
+        if scaler is not None:
+            self.mean.copy_(torch.as_tensor(scaler.mean, dtype=torch.float64))
+            self.std.copy_(torch.as_tensor(scaler.std, dtype=torch.float64))
+        return self
+
+    def forward(self, z: torch.Tensor) -> torch.Tensor:
+        x = (z * self.std.to(z.dtype) + self.mean.to(z.dtype)).clamp(min=0)
+        xh = x[..., :, None] ** self.hill  # (..., d, len(K))
+        kh = self.K.to(z.dtype) ** self.hill
+        out = (kh if self.form == "repressing" else xh) / (kh + xh)
+        return out.flatten(-2)  # coordinate-major: (x_0, K_0), (x_0, K_1), ...
+
+
 class StateInclusive(nn.Module):
     """psi(z) = [z; phi(z)] with an optional trailing constant 1 (the paper's Assumption 3)."""
 
@@ -165,8 +214,8 @@ class StateInclusive(nn.Module):
         """Number of observables: d + F (+ 1)."""
         return self.n_in + self.features.n_features + int(self.constant)
 
-    def fit(self, z: np.ndarray) -> StateInclusive:
-        self.features.fit(z)
+    def fit(self, z: np.ndarray, scaler: Standardizer | None = None) -> StateInclusive:
+        self.features.fit(z, scaler)
         return self
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
@@ -178,7 +227,7 @@ class StateInclusive(nn.Module):
 
 def build_features(specs: Sequence[Mapping], n_in: int, key: str = "observables") -> Concat:
     """A `Concat` of the feature maps described by config entries ``{kind: ..., ...}``;
-    ``kind`` is ``identity`` (no extra features), a polynomial family or ``rbf``."""
+    ``kind`` is ``identity`` (no extra features), a polynomial family, ``rbf`` or ``hill``."""
     parts: list[FeatureMap] = []
     for i, spec in enumerate(specs):
         spec = dict(spec)
@@ -187,14 +236,18 @@ def build_features(specs: Sequence[Mapping], n_in: int, key: str = "observables"
             if kind == "identity":
                 continue
             if kind in POLY_FAMILIES:
-                parts.append(Polynomial(n_in, degree=int(spec.get("degree", 2)), family=kind))
+                parts.append(Polynomial(n_in, degree=int(spec.get("degree", 2)), family=kind,
+                                        interactions=bool(spec.get("interactions", True))))
             elif kind == "rbf":
                 parts.append(RBF(n_in, **{k: spec[k] for k in
                                           ("n_centres", "rbf", "centres", "width", "seed")
                                           if k in spec}))
+            elif kind == "hill":
+                parts.append(Hill(n_in, **{k: spec[k] for k in ("K", "hill", "form")
+                                           if k in spec}))
             else:
                 raise ValueError(f"observables.kind: unknown {kind!r} "
-                                 f"(known: identity, {', '.join(POLY_FAMILIES)}, rbf)")
+                                 f"(known: identity, {', '.join(POLY_FAMILIES)}, rbf, hill)")
         except ValueError as err:
             raise ValueError(f"{key}[{i}].{str(err).removeprefix('observables.')}") from None
     return Concat(parts, n_in=n_in)

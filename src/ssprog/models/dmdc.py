@@ -20,24 +20,26 @@ VERTEX_NOTE = ("DMDc: the predicted steady state is affine in u, so a linear obj
 
 
 def solve_lstsq(G: np.ndarray, Y: np.ndarray, rank: int | None = None,
-                alpha: float = 0.0) -> np.ndarray:
+                alpha: float | np.ndarray = 0.0) -> np.ndarray:
     """W minimising ||G W - Y||_F (rows are samples) with numpy's least squares.
 
     ``rank`` keeps the leading singular directions of G (truncated SVD); ``alpha`` > 0 adds
-    the Tikhonov term alpha ||W||_F^2 by solving the augmented system [G; sqrt(alpha) I].
+    the Tikhonov term alpha ||W||_F^2 by solving the augmented system [G; sqrt(alpha) I]
+    (an array: one weight per regressor, i.e. per row of W).
     """
-    if rank is not None and alpha > 0:
+    alpha = np.asarray(alpha, float)
+    if rank is not None and np.any(alpha > 0):
         raise ValueError("model.rank and model.alpha: use rank truncation or Tikhonov, not both")
-    if alpha < 0:
-        raise ValueError(f"model.alpha: must be >= 0, got {alpha}")
+    if np.any(alpha < 0):
+        raise ValueError(f"model.alpha: must be >= 0, got {alpha.min()}")
     if rank is not None:
         if not 1 <= rank <= min(G.shape):
             raise ValueError(f"model.rank: must be in 1..{min(G.shape)}, got {rank}")
         U, s, Vt = np.linalg.svd(G, full_matrices=False)
         return Vt[:rank].T @ ((U[:, :rank].T @ Y) / s[:rank, None])
-    if alpha > 0:
+    if np.any(alpha > 0):
         p = G.shape[1]
-        G = np.vstack([G, np.sqrt(alpha) * np.eye(p)])
+        G = np.vstack([G, np.diag(np.sqrt(np.broadcast_to(alpha, (p,))))])
         Y = np.vstack([Y, np.zeros((p, Y.shape[1]))])
     return np.linalg.lstsq(G, Y, rcond=None)[0]
 

@@ -28,7 +28,11 @@ class EDMDc(nn.Module):
 
     The constant observable, if any, is the last input observable (a constant state
     observable would put an eigenvalue 1 in Kx). In the bilinear forms the products with that
-    constant duplicate psi_x, so they are left out of the regression and their Kxu block is 0.
+    constant duplicate psi_x, so they are left out of the regression and their Kxu block is 0;
+    ``mixed_inputs`` = k keeps only the first k input observables in the products (k = m: u
+    itself times psi_x, while Ku psi_u keeps the whole input dictionary), as in deepDMD.
+    ``alpha_mixed`` is the Tikhonov weight of the Kxu block (null: ``alpha``); a larger one
+    keeps A(u) = Kx + sum_j psi_u_j Kxu_j closer to Kx away from the training inputs.
     """
 
     def __init__(
@@ -41,6 +45,8 @@ class EDMDc(nn.Module):
         mixed: str = "none",
         alpha: float = 0.0,
         rank: int | None = None,
+        mixed_inputs: int | None = None,
+        alpha_mixed: float | None = None,
     ) -> None:
         super().__init__()
         if mixed not in EDMDC_MIXED:
@@ -48,17 +54,26 @@ class EDMDc(nn.Module):
                              f"(known: {list(EDMDC_MIXED)})")
         if alpha < 0:
             raise ValueError(f"model.alpha: must be >= 0, got {alpha}")
+        if alpha_mixed is not None and (alpha_mixed < 0 or mixed == "none" or rank is not None):
+            raise ValueError(f"model.alpha_mixed: must be >= 0 and needs model.mixed != none "
+                             f"and no model.rank, got {alpha_mixed} (mixed={mixed!r}, "
+                             f"rank={rank})")
         if rank is not None and (rank < 1 or alpha > 0):
             raise ValueError(f"model.rank: must be >= 1 and not combined with model.alpha > 0, "
                              f"got rank={rank}, alpha={alpha}")
         self.n_states, self.n_inputs = n_states, n_inputs
         self.mixed, self.alpha, self.rank = mixed, alpha, rank
+        self.alpha_mixed = alpha if alpha_mixed is None else alpha_mixed
         self.lift_x = StateInclusive(build_features(x_observables, n_states,
                                                     "model.x_observables"))
         self.lift_u = StateInclusive(build_features(u_observables, n_inputs,
                                                     "model.u_observables"),
                                      constant=input_constant)
         nl, ml = self.lift_x.n_out, self.lift_u.n_out
+        if mixed_inputs is not None and not 1 <= mixed_inputs <= ml:
+            raise ValueError(f"model.mixed_inputs: must be in 1..{ml} (input observables) or "
+                             f"null, got {mixed_inputs}")
+        self.mixed_inputs = ml if mixed_inputs is None else mixed_inputs
         self.register_buffer("Kx", torch.zeros(nl, nl, dtype=torch.float64))
         self.register_buffer("Ku", torch.zeros(nl, ml, dtype=torch.float64))
         self.register_buffer("Kxu", torch.zeros(nl, nl * ml if mixed != "none" else 0,
@@ -66,9 +81,11 @@ class EDMDc(nn.Module):
         self.register_buffer("fitted", torch.tensor(False))
 
     def _mixed_mask(self) -> torch.Tensor:
-        """Which mixed features enter the regression (not the products with the constant)."""
+        """Which mixed features enter the regression: products with the first
+        ``mixed_inputs`` input observables, never with the constant."""
         nl, ml = self.lift_x.n_out, self.lift_u.n_out
         u_ok = torch.ones(ml, dtype=torch.float64)
+        u_ok[self.mixed_inputs:] = 0.0
         if self.lift_u.constant:
             u_ok[-1] = 0.0
         return mixed_features(self.mixed, torch.ones(nl, dtype=torch.float64), u_ok) > 0
@@ -85,15 +102,17 @@ class EDMDc(nn.Module):
         """Fit the dictionaries (RBF centres) and the Koopman blocks on scaled training data."""
         z = x_scaler.transform(train.X)
         v = u_scaler.transform(train.U)
-        self.lift_x.fit(z.reshape(-1, self.n_states))
-        self.lift_u.fit(v.reshape(-1, self.n_inputs))
+        self.lift_x.fit(z.reshape(-1, self.n_states), x_scaler)
+        self.lift_u.fit(v.reshape(-1, self.n_inputs), u_scaler)
         with torch.no_grad():
             px = self.lift_x(torch.as_tensor(z, dtype=torch.float64))
             pu = self.lift_u(torch.as_tensor(v, dtype=torch.float64))
             G = self.regressors(px[:, :-1], pu).reshape(-1, self.n_regressors).numpy()
         Y = px[:, 1:].reshape(-1, self.lift_x.n_out).numpy()
-        W = solve_lstsq(G, Y, self.rank, self.alpha).T  # (nL, p)
         nl, ml = self.lift_x.n_out, self.lift_u.n_out
+        penalty = np.full(self.n_regressors, float(self.alpha))
+        penalty[nl + ml:] = self.alpha_mixed
+        W = solve_lstsq(G, Y, self.rank, penalty).T  # (nL, p)
         self.Kx.copy_(torch.as_tensor(W[:, :nl]))
         self.Ku.copy_(torch.as_tensor(W[:, nl:nl + ml]))
         if self.mixed != "none":

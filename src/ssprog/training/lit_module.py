@@ -23,6 +23,7 @@ class KoopmanLitModule(L.LightningModule):
         super().__init__()
         self.net, self.optimizer_factory, self.scheduler_factory = net, optimizer, scheduler
         self.x_scaler, self.monitor = x_scaler, monitor
+        self._reset_sums()
 
     def training_step(self, batch, batch_idx: int) -> torch.Tensor:
         z, v = batch
@@ -31,9 +32,20 @@ class KoopmanLitModule(L.LightningModule):
             raise TrainingDiverged(
                 f"non-finite training loss at epoch {self.current_epoch} (step {self.global_step})"
             )
-        self.log_dict({f"train_{k}": t for k, t in terms.items()}, on_step=False,
-                      on_epoch=True, prog_bar=False, batch_size=z.shape[0])
+        n = z.shape[0]  # epoch means accumulated here: a log call per step costs ~25% of an epoch
+        for k, t in terms.items():
+            self._sums[k] = self._sums.get(k, 0.0) + float(t.detach()) * n
+        self._count += n
         return terms["loss"]
+
+    def _reset_sums(self) -> None:
+        self._sums: dict[str, float] = {}
+        self._count = 0
+
+    def on_train_epoch_end(self) -> None:
+        if self._count:
+            self.log_dict({f"train_{k}": v / self._count for k, v in self._sums.items()})
+        self._reset_sums()
 
     def multistep_error(self, z: torch.Tensor, v: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
         """Mean over trajectories of ||X_pred - X||_F / ||X||_F, physical units, all steps."""
