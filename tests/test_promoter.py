@@ -31,7 +31,7 @@ PROMOTER_TINY = [
     "dataset.n_val=2", "dataset.n_test=2", "model.n_lift_x=4", "model.n_lift_u=2",
     "model.width=16", "model.depth=1", "model.horizon=5", "trainer=tiny", "program.n_grid=3",
     "program.verify.true_grid=3", "program.verify.n_refine=0", "program.verify.n_random=2",
-    "program.verify.max_time=50",
+    "program.verify.max_time=50", "system.dt=5.0",  # dt 5: fewer RK4 sub-steps than the preset
     "tracking.log_model=false", "torch_threads=1",
 ]
 
@@ -115,6 +115,35 @@ def test_class_steady_state_of_a_conserving_model():
     ut = torch.tensor([0.5, 2.0], dtype=torch.float64, requires_grad=True)
     ss(ut)[2].backward()  # x2 = 0.2 x0 + 0.8 u1 and x0 = 0.4 (x0 + x1) + 0.1 u0
     assert torch.allclose(ut.grad, torch.tensor([0.02, 0.8], dtype=torch.float64))
+
+
+def test_class_steady_state_of_a_conserving_bilinear_model():
+    """sep_ux: x+ = (A + u0 B0) x + B u keeps x0 + x1; solved on the class = iterated."""
+    model, C, x0 = _conserving_linear_model()
+    B0 = np.array([[-0.1, 0.05, 0.0], [0.1, -0.05, 0.0], [0.0, 0.0, 0.2]])
+    kxu = np.hstack([B0, np.zeros((3, 6))])  # u-major blocks: u0, u1, constant
+    bil = KoopmanModel(Kx=model.Kx, Ku=model.Ku, Kxu=torch.as_tensor(kxu), mixed="sep_ux",
+                       lift_x=model.lift_x, lift_u=model.lift_u, x_scaler=model.x_scaler,
+                       u_scaler=model.u_scaler, n_states=3, n_inputs=2)
+    ss = ClassSteadyStateMap(bil, C, x0[0])
+    assert ss.check_assumptions()["conservation_leak_Kx"] < 1e-12
+    u = np.array([[0.5, 2.0], [1.5, 1.0]])
+    pred = ss.numpy(u)
+    x = np.repeat(x0, 2, 0)
+    A, ku = bil.Kx.numpy(), bil.Ku.numpy()[:, :2]
+    for _ in range(3000):
+        x = np.einsum("bij,bj->bi", A + u[:, :1, None] * B0, x) + u @ ku.T
+    assert np.allclose(pred, x, atol=1e-10)
+    rho = ss.class_spectral_radius(torch.as_tensor(u)).numpy()
+    assert np.all(rho < 1) and not np.allclose(rho[0], rho[1])  # depends on u
+    (g,) = ss.constraints(0.01)
+    assert np.allclose(g(torch.as_tensor(u[0])).numpy(), 0.99 - rho[0])
+    assert ClassSteadyStateMap(model, C, x0[0]).constraints(0.01) == []
+    ut = torch.tensor([0.5, 2.0], dtype=torch.float64, requires_grad=True)
+    ss(ut)[2].backward()  # differentiable through A(u)
+    eps = 1e-6
+    fd = (ss.numpy(np.array([[0.5 + eps, 2.0]]))[0, 2] - pred[0, 2]) / eps
+    assert abs(ut.grad[0].item() - fd) < 1e-4
 
 
 def test_tiny_pipeline_on_the_printed_model_fails_with_no_steady_state(store):

@@ -12,6 +12,8 @@ dataset:
     n_trajectories: 80
     n_steps: 1000
     # per-state box for x0: totals near 1, repressor 0..20, complexes and product 0..0.2
+    # (repressor 0..120, to cover the low-u1 steady states x1 = 20-155, was measured and was
+    # worse: see experiments/paper/README.md)
     x0_low: [0.5, 0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0, 0.5, 0.0, 0.0]
     x0_high: [1.5, 20.0, 0.2, 0.2, 1.5, 0.2, 0.2, 0.2, 1.5, 0.2, 0.2]
   n_val: 8
@@ -24,13 +26,14 @@ program:
     true_grid: 21
     n_refine: 2
 model:
-  horizon: 10  # multi-step loss over 50 time units; one epoch is ~54k windows
+  horizon: 20  # multi-step loss over 500 time units (2 e-folds of the slow mode at u = (1, 1))
 optimizer:
-  lr: 3e-3  # the measured run's step (the IFFL-tuned default 1e-2 was not tried here)
+  lr: 3e-3  # the measured runs' step (the IFFL-tuned default 1e-2 was not tried here)
 trainer:
-  # bounded budget on a shared CPU; the measured run stopped early at epoch 22 (~25 s/epoch)
+  # bounded budget on a shared CPU; seed 0 stopped early at epoch 24, seed 1 ran all 40
+  # (~15-40 s/epoch under contention)
   max_epochs: 40
   max_time: "00:00:20:00"
   early_stopping_patience: 15
-# (optimizer.lr=1e-3 with patience 40 was also measured: same validation error, worse u*;
-#  see experiments/paper/README.md)
+# Measured alternatives (dt = 5 with horizon 10, lr 1e-3, model=deepdmd_sep_ux, EDMDc):
+# see experiments/paper/README.md

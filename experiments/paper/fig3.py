@@ -5,7 +5,8 @@
 Trains the promoter job (conf/experiment/promoter.yaml: corrected dx10, ramp-input data,
 bounded training time) as run ``paper-promoter-x6`` unless it exists, programs the same model
 for x10, verifies both u* on the true ODE (steady states solved on the conservation class of
-x0) and draws the targets over 5000 time units (1000 samples) from x0.
+x0) and draws the targets over 1000 samples from x0 (25000 time units at the preset's
+dt = 25).
 """
 
 from __future__ import annotations
