@@ -10,12 +10,18 @@ children under its one parent run.
 program, true-ODE verification, figures) cut to 10 epochs: each job is ~15 s of real work, like
 a user's sweep. ``--job tiny`` sweeps the seconds-long smoke job (``experiment=tiny``), where
 the fixed costs (start-up, imports in every worker, the report) weigh most.
+
+``parallel_ceiling`` (before and after the sweeps) runs a CPU-bound kernel of the jobs' own
+work once alone and twice at once: 2 x alone / both is the most two workers can gain on this
+machine (2.0 on two independent cores; less where the two vCPUs share a physical core or the
+host is busy).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -25,6 +31,29 @@ from pathlib import Path
 from mlflow.tracking import MlflowClient
 
 from ssprog.tracking import ensure_experiment
+
+# a fixed piece of the jobs' own work (vectorised RK4 of the IFFL, numpy, one thread) used to
+# measure what two processes on this machine can give: 2 x (time alone) / (time of two at once)
+KERNEL = ("import time; import numpy as np; from ssprog.simulate import rk4; "
+          "from ssprog.systems.iffl import IFFL; s = IFFL(dt=0.2); "
+          "x0 = np.random.default_rng(0).uniform(0, 10, (400, 5)); t = time.perf_counter(); "
+          "[rk4(s, x0, np.full((400, 2), 5.0), 1000, substeps=2) for _ in range({reps})]; "
+          "print(time.perf_counter() - t)")
+
+
+def parallel_ceiling(reps: int = 3) -> dict:
+    """Throughput of two concurrent copies of a CPU-bound kernel relative to one: the best
+    speedup two workers can reach here (2.0 on two independent cores)."""
+    cmd = [sys.executable, "-c", KERNEL.replace("{reps}", str(reps))]
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+    alone = float(subprocess.run(cmd, capture_output=True, text=True, env=env,
+                                 check=True).stdout)
+    procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=env)
+             for _ in range(2)]
+    both = max(float(p.communicate()[0]) for p in procs)
+    return {"kernel_alone_s": round(alone, 3), "kernel_two_at_once_s": round(both, 3),
+            "ceiling": round(2 * alone / both, 3)}
+
 
 JOBS = {"default": ["tracking.log_model=false", "trainer.max_epochs=10"],
         "tiny": ["experiment=tiny", "tracking.log_model=false"]}
@@ -69,6 +98,7 @@ def main() -> None:
     uri = f"sqlite:///{workdir.resolve() / 'mlflow.db'}"
     ensure_experiment(uri, "ssprog")  # the store exists before either sweep is timed
     order = ["parallel", "basic"] if args.joblib_first else ["basic", "parallel"]
+    ceiling_before = parallel_ceiling()
     job = [*JOBS[args.job], *args.overrides]
     timed = {launcher: sweep(launcher, args.jobs, uri, workdir, job)
              for launcher in order}
@@ -76,7 +106,9 @@ def main() -> None:
     result = {"jobs": args.jobs, "job_overrides": job, "basic": basic,
               "joblib": joblib, "speedup": round(basic["wall_s"] / joblib["wall_s"], 3),
               "speedup_jobs_only": round(basic["children_span_s"] / joblib["children_span_s"], 3),
-              "order": order, "target": 1.6, "workdir": str(workdir)}
+              "order": order, "target": 1.6, "workdir": str(workdir),
+              # measured before and after the sweeps: the machine's load can change between
+              "parallel_ceiling": [ceiling_before, parallel_ceiling()]}
     text = json.dumps(result, indent=2)
     print(text)
     if args.out:

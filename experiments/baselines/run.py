@@ -37,7 +37,7 @@ MODELS = {
     "edmdc_bilinear_univariate": ["model=edmdc_bilinear_univariate"],
     "edmdc_bilinear_hill": ["model=edmdc_bilinear_hill"],
     "deepdmd": ["model=deepdmd"],
-    "deepdmd_sep_ux": ["model=deepdmd", "model.mixed=sep_ux"],
+    "deepdmd_sep_ux": ["experiment=sep_ux"],  # model.mixed=sep_ux + its training settings
     # not in the default set: their data differ (20 extra unforced trajectories, another split)
     "dmdc_unforced_data": ["model=dmdc", "dataset.generator.n_unforced=20"],
     "dmdc_two_stage": ["model=dmdc", "model.two_stage=true", "dataset.generator.n_unforced=20"],
