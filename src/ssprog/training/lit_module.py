@@ -32,7 +32,7 @@ class KoopmanLitModule(L.LightningModule):
             raise TrainingDiverged(
                 f"non-finite training loss at epoch {self.current_epoch} (step {self.global_step})"
             )
-        n = z.shape[0]  # epoch means accumulated here: a log call per step costs ~25% of an epoch
+        n = z.shape[0]  # epoch means summed here: per-step log calls took ~45% of an epoch
         for k, t in terms.items():
             self._sums[k] = self._sums.get(k, 0.0) + float(t.detach()) * n
         self._count += n
