@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 from conftest import compose_config
+from hydra.utils import instantiate
 from scipy.optimize import brentq
 
 from ssprog.config.validate import ConfigError, validate
@@ -191,8 +192,6 @@ def test_stability_penalty_bounds_the_bilinear_spectral_radius():
 def test_plain_mixed_override_gets_the_stable_bilinear_defaults():
     """`model.mixed=sep_ux` on the default model: u itself in the products and the rho(A(u))
     penalty on (the settings without which it diverged); the additive model has neither."""
-    from hydra.utils import instantiate
-
     for overrides, weight in (([], 0.0), (["model.mixed=sep_ux"], 10.0)):
         cfg = compose_config(overrides)
         validate(cfg)
