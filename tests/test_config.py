@@ -59,3 +59,27 @@ def test_value_errors_name_the_key(override, message):
     cfg = compose_config([override])
     with pytest.raises(ConfigError, match=message):
         validate(cfg)
+
+
+def test_sweep_precheck_composes_each_job_as_hydra_does():
+    """The precheck composes a sweep's tree once per set of group choices and assigns the
+    plain key=value sweeps on copies: the same configs as Hydra's compose, job by job, and
+    a bad value in a later job is still named with its job."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from omegaconf import OmegaConf
+
+    from ssprog.cli import CONF_DIR
+    from ssprog.config.precheck import compose_jobs, first_error, job_overrides
+
+    args = ["model=deepdmd,deepdmd_sep_ux", "seed=0,1", "trainer.max_epochs=3",
+            "++program.n_best=2", "experiment=tiny", "dataset.n_test=3"]
+    jobs = job_overrides(args, multirun=True)
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        fast = [OmegaConf.to_yaml(c) for c in compose_jobs(jobs, CONF_DIR)]
+        slow = [OmegaConf.to_yaml(compose(config_name="config", overrides=j)) for j in jobs]
+    assert len(jobs) == 4 and fast == slow
+    assert len(set(fast)) == 4  # the seeds and models really differ
+    err = first_error(["-m", "seed=0,1", "model.width=8,wide"], CONF_DIR)
+    assert err.startswith("job 1 (seed=0 model.width=wide): model.width: Value 'wide'")

@@ -14,6 +14,7 @@ generator:
   tau_low: 100.0
   tau_high: 2000.0
   substeps: 1
+  input_scale: linear  # linear | log (log-uniform start / end values, for doses over decades)
 n_val: 8
 n_test: 16
 batch_size: 256

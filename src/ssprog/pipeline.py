@@ -136,6 +136,12 @@ def _run_stages(cfg: DictConfig, v: Validated, uri: str, run_id: str, out: Path,
     model_kwargs = {k: val for k, val in OmegaConf.to_container(cfg.model).items()
                     if not k.startswith("_")}
     estimator = instantiate(cfg.model, _convert_="all")
+    if getattr(estimator, "conserve", False):  # the totals, on the scaled state
+        estimator.set_conserved(system.conservation_laws() * x_scaler.std)
+    if getattr(estimator, "rest_weight", 0) > 0:  # steady states seen in the training data
+        x_rest, u_rest = train.rest_states(estimator.rest_tol)
+        estimator.set_rest_states(x_scaler.transform(x_rest), u_scaler.transform(u_rest))
+        mlflow.log_metric("n_rest_trajectories", len(x_rest))
     if isinstance(estimator, torch.nn.Module) and hasattr(estimator, "loss"):
         from lightning.pytorch.loggers import MLFlowLogger
 

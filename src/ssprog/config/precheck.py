@@ -4,14 +4,16 @@ and in a sweep they would surface only when the bad job is reached)."""
 
 from __future__ import annotations
 
+import copy
 import itertools
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.errors import MissingConfigException
+from omegaconf import DictConfig, OmegaConf
 
 MULTIRUN_FLAGS = ("-m", "--multirun")
 MAX_CHECKED_JOBS = 256
@@ -55,6 +57,47 @@ def job_overrides(overrides: Sequence[str], multirun: bool,
     return [fixed + list(c) for c in combos]
 
 
+def split_values(job: Sequence[str], conf_dir: Path) -> tuple[tuple[str, ...], list[tuple]]:
+    """A job's overrides as (those that shape the config tree: config-group choices, ``+`` /
+    ``~`` / ``++``, packages, ``hydra.*``) and the plain ``key=value`` assignments after them."""
+    shaping: list[str] = []
+    values: list[tuple] = []
+    for ov in OverridesParser.create().parse_overrides(list(job)):
+        key = ov.key_or_group
+        group = key.startswith("hydra") or (conf_dir / key.replace(".", "/")).is_dir()
+        plain = not (ov.is_add() or ov.is_delete() or ov.is_force_add() or group
+                     or ov.package is not None)
+        if plain:
+            values.append((key, ov.value()))
+        else:
+            shaping.append(ov.input_line or "")
+    return tuple(shaping), values
+
+
+def compose_jobs(jobs: Sequence[Sequence[str]], conf_dir: Path,
+                 config_name: str = "config") -> Iterator[DictConfig]:
+    """The composed config of each job (inside an initialised Hydra). Sweeps share work: the
+    tree is composed once per distinct set of shaping overrides and the plain ``key=value``
+    sweeps are assigned on a copy (struct and schema types checked as Hydra does); a job whose
+    assignment fails is composed by Hydra itself, for its error message. A single job is
+    always composed by Hydra."""
+    trees: dict[tuple[str, ...], DictConfig] = {}
+    for job in jobs:
+        if len(jobs) == 1:
+            yield compose(config_name=config_name, overrides=list(job))
+            continue
+        shaping, values = split_values(job, conf_dir)
+        if shaping not in trees:
+            trees[shaping] = compose(config_name=config_name, overrides=list(shaping))
+        cfg = copy.deepcopy(trees[shaping])
+        try:
+            for key, value in values:
+                OmegaConf.update(cfg, key, value, merge=False)
+        except Exception:
+            cfg = compose(config_name=config_name, overrides=list(job))
+        yield cfg
+
+
 def first_error(argv: Sequence[str], conf_dir: Path, config_name: str = "config") -> str | None:
     """The first problem of the jobs ``argv`` would launch, as one line; None if all compose
     and validate. Command lines with Hydra flags other than ``-m`` are left to Hydra."""
@@ -70,9 +113,10 @@ def first_error(argv: Sequence[str], conf_dir: Path, config_name: str = "config"
     cfgs = []
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(conf_dir), version_base="1.3"):
-        for prefix, job in zip(where, jobs, strict=True):
+        composed = compose_jobs(jobs, conf_dir, config_name)
+        for prefix in where:
             try:
-                cfgs.append(compose(config_name=config_name, overrides=job))
+                cfgs.append(next(composed))
             except Exception as err:
                 return f"{prefix}{one_line(err)}"
     from ssprog.config.validate import ConfigError, validate  # imports torch: only now

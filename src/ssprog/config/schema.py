@@ -48,6 +48,7 @@ class RampInputsConfig:
     tau_low: float = 100.0
     tau_high: float = 2000.0
     substeps: int = 1
+    input_scale: str = "linear"  # linear | log: how the ramps' start and end values are drawn
 
 
 @dataclass
@@ -109,6 +110,9 @@ class DeepDMDConfig:
     stability_weight: float | None = None  # sep_ux: penalty on rho(A(u)) > stability_radius
     # (null: 10 for sep_ux, 0 otherwise)
     stability_radius: float = 0.98
+    conserve: bool = False  # keep the system's conserved totals exactly (rows set from data)
+    rest_weight: float = 0.0  # loss on the model's steady state vs the data's rest states
+    rest_tol: float = 1e-6  # a training trajectory is at rest if its last step changes < this
 
 
 @dataclass

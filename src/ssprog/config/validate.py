@@ -144,6 +144,8 @@ def validate(cfg: DictConfig) -> Validated:
         # `in` on a DictConfig is False for ??? values, hence keys()
         if key in cfg.model.keys() and OmegaConf.is_missing(cfg.model, key):  # noqa: SIM118
             cfg.model[key] = value  # mbrl-lib style: sizes left as ??? come from the system
+    _require(not cfg.model.get("conserve", False) or system.conservation_laws() is not None,
+             "model.conserve", f"system '{system.name}' has no conservation laws to keep")
     if "_target_" in cfg.model and not cfg.model.get("_partial_", False):
         _build(cfg.model, "model")  # constructors check their arguments, naming the key
     if system.x0 is None:

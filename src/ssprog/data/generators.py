@@ -65,11 +65,14 @@ def ramp_inputs(
     tau_high: float = 2000.0,
     substeps: int = 1,
     seed: int = 0,
+    input_scale: str = "linear",
 ) -> TrajectoryData:
     """Trajectories from random initial states, each under its own saturating ramp.
 
-    Input j of trajectory i is u(t) = a + (b - a)(1 - exp(-t / tau)) with a <= b drawn uniformly
-    in the input box and tau log-uniform in [tau_low, tau_high] (time units): continuous,
+    Input j of trajectory i is u(t) = a + (b - a)(1 - exp(-t / tau)) with a <= b the sorted pair
+    of two draws in the input box, uniform (``input_scale="linear"``) or log-uniform (``"log"``,
+    for inducer doses spanning decades: low end values become as common as high ones), and tau
+    log-uniform in [tau_low, tau_high] (time units): continuous,
     monotonically increasing and inside the box. The simulation evaluates u(t) inside every RK4
     stage; the recorded per-step input is its value at the middle of each sample interval.
     """
@@ -77,10 +80,17 @@ def ramp_inputs(
     if not 0 < tau_low <= tau_high:
         raise ValueError(f"dataset.tau_low / tau_high: need 0 < tau_low <= tau_high, got "
                          f"{tau_low}, {tau_high}")
+    if input_scale not in ("linear", "log"):
+        raise ValueError(f"dataset.generator.input_scale: 'linear' or 'log', got {input_scale!r}")
+    if input_scale == "log" and np.any(np.asarray(system.input_low) <= 0):
+        raise ValueError("dataset.generator.input_scale=log needs system.input_low > 0, got "
+                         f"{np.asarray(system.input_low).tolist()}")
     rng = np.random.default_rng(seed)
     x0 = _initial_states(system, n_trajectories, x0_low, x0_high, rng)
     shape = (n_trajectories, system.n_inputs)
-    ends = np.sort(rng.uniform(system.input_low, system.input_high, size=(2, *shape)), axis=0)
+    warp, unwarp = (np.log, np.exp) if input_scale == "log" else (np.asarray, np.asarray)
+    ends = np.sort(unwarp(rng.uniform(warp(system.input_low), warp(system.input_high),
+                                      size=(2, *shape))), axis=0)
     start, rise = ends[0], ends[1] - ends[0]
     tau = np.exp(rng.uniform(np.log(tau_low), np.log(tau_high), size=shape))
 

@@ -44,6 +44,22 @@ class TrajectoryData:
         return TrajectoryData(self.X[idx], self.U[idx], self.dt, self.state_names,
                               self.input_names)
 
+    def rest_states(self, tol: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+        """Last states (R, n) and inputs (R, m) of the trajectories that end at rest: the last
+        step changes the state and the input by at most ``tol`` relative to their size."""
+        def rel(a: np.ndarray) -> np.ndarray:
+            return (np.linalg.norm(a[:, -1] - a[:, -2], axis=1)
+                    / np.maximum(np.linalg.norm(a[:, -1], axis=1), 1e-12))
+        if self.n_steps < 2:
+            raise ValueError("rest states need trajectories of >= 2 transitions")
+        change = np.maximum(rel(self.X), rel(self.U))
+        ok = change <= tol
+        if not ok.any():
+            raise ValueError(f"model.rest_tol={tol:g}: none of the {self.n_trajectories} "
+                             f"training trajectories ends at rest (smallest last-step change "
+                             f"{change.min():.3g}); lengthen them or set model.rest_weight=0")
+        return self.X[ok, -1], self.U[ok, -1]
+
     def snapshots(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Snapshot matrices (Xp, Xf, Up), one column per transition, trajectories appended."""
         n, m = self.X.shape[-1], self.U.shape[-1]

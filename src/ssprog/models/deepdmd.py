@@ -4,12 +4,14 @@ from __future__ import annotations
 
 import copy
 
+import numpy as np
 import torch
 from torch import nn
 
 from ssprog.data.trajectories import Standardizer
 from ssprog.models.koopman import MIXED_FORMS, KoopmanModel, mixed_features
 
+EXPLICIT_FORMS = ("none", "sep_ux")  # steady state (I - A(u))^-1 Ku psi_u, A not state-dependent
 DEFAULT_STABILITY_WEIGHT = 10.0  # sep_ux without it diverged on the IFFL at lr 1e-2
 ACTIVATIONS = {"relu": nn.ReLU, "elu": nn.ELU, "tanh": nn.Tanh, "gelu": nn.GELU,
                "silu": nn.SiLU, "softplus": nn.Softplus}
@@ -59,7 +61,16 @@ class DeepKoopman(nn.Module):
     from the additive model. For ``sep_ux``, ``stability_weight`` adds a penalty on a smooth
     upper bound of rho(A(u)) above ``stability_radius``, at the batch's inputs and the corners
     of their box, so that the bilinear model stays stable on unseen inputs (None: on, with
-    weight `DEFAULT_STABILITY_WEIGHT`, for ``sep_ux``; off otherwise)."""
+    weight `DEFAULT_STABILITY_WEIGHT`, for ``sep_ux``; off otherwise). For the additive form
+    the penalty is on the exact spectral radius of Kx (on the class, with ``conserve``).
+    ``rest_weight`` adds the gap between the model's steady state and the rest states seen in
+    the data (`set_rest_states`): it trains the map u -> x_e that the program uses.
+
+    ``conserve``: the system's conserved totals W z (rows given by `set_conserved`, on the
+    scaled state) are kept exactly by every lifted step: with P the orthogonal projector onto
+    the rows' span in the lifted space, psi+ = (I - P) step(psi) + P psi, i.e. the effective
+    blocks are (I - P) Kx + P, (I - P) Ku, (I - P) Kxu, so W Kx = W and W Ku = W Kxu = 0
+    (the conserved directions are eigenvectors of eigenvalue 1, left for the class solve)."""
 
     def __init__(
         self,
@@ -80,6 +91,9 @@ class DeepKoopman(nn.Module):
         lambda2: float = 0.0,
         stability_weight: float | None = None,
         stability_radius: float = 0.98,
+        conserve: bool = False,
+        rest_weight: float = 0.0,
+        rest_tol: float = 1e-6,
     ) -> None:
         super().__init__()
         if mixed not in MIXED_FORMS:
@@ -91,10 +105,15 @@ class DeepKoopman(nn.Module):
         self.multistep_weight, self.lambda1, self.lambda2 = multistep_weight, lambda1, lambda2
         if stability_weight is None:  # auto: the penalty is what keeps sep_ux stable
             stability_weight = DEFAULT_STABILITY_WEIGHT if mixed == "sep_ux" else 0.0
-        if stability_weight > 0 and mixed != "sep_ux":
-            raise ValueError("model.stability_weight: only for model.mixed=sep_ux, whose "
-                             "transition A(u) does not depend on the state")
+        if stability_weight > 0 and mixed not in EXPLICIT_FORMS:
+            raise ValueError(f"model.stability_weight: only for model.mixed in "
+                             f"{EXPLICIT_FORMS}, whose transition does not depend on the state")
+        if rest_weight < 0 or (rest_weight > 0 and mixed not in EXPLICIT_FORMS):
+            raise ValueError(f"model.rest_weight: >= 0, and > 0 only for model.mixed in "
+                             f"{EXPLICIT_FORMS} (explicit steady states), got {rest_weight} "
+                             f"with {mixed!r}")
         self.stability_weight, self.stability_radius = stability_weight, stability_radius
+        self.rest_weight, self.rest_tol = rest_weight, rest_tol
         self.input_constant = input_constant
         self.phi_x = dense(n_states, n_lift_x, width, depth, activation) if n_lift_x else None
         self.phi_u = dense(n_inputs, n_lift_u, width, depth, activation) if n_lift_u else None
@@ -116,6 +135,57 @@ class DeepKoopman(nn.Module):
                 self.mixed_inputs = k
                 n_mixed = self.nl * k
             self.Kxu = nn.Parameter(torch.zeros(self.nl, n_mixed))
+        self.conserve = conserve
+        if conserve:  # filled by set_conserved (saved with the weights); float64 always, so
+            # that the float64 `to_koopman` copy conserves the totals to round-off
+            self.register_buffer("conserved_projector",
+                                 torch.zeros(self.nl, self.nl, dtype=torch.float64))
+
+    def set_conserved(self, rows: torch.Tensor | np.ndarray) -> None:
+        """Conserve the totals ``rows @ z`` (rows (r, n) on the scaled state) exactly."""
+        if not self.conserve:
+            raise ValueError("model.conserve is false: this model conserves nothing")
+        rows = torch.as_tensor(np.asarray(rows, float), dtype=torch.float64)
+        if rows.ndim != 2 or rows.shape[1] != self.n_states or len(rows) == 0:
+            raise ValueError(f"conserved rows must be (r >= 1, {self.n_states}), got "
+                             f"{tuple(rows.shape)}")
+        W = torch.zeros(len(rows), self.nl, dtype=torch.float64)
+        W[:, : self.n_states] = rows
+        Q = torch.linalg.qr(W.T).Q
+        self.conserved_projector.copy_(Q @ Q.T)
+
+    def set_rest_states(self, z: torch.Tensor | np.ndarray, v: torch.Tensor | np.ndarray) -> None:
+        """Scaled states z (R, n) at rest under scaled constant inputs v (R, m) (training
+        trajectories' last samples), for the ``rest_weight`` term; not saved with the model."""
+        z, v = (torch.as_tensor(np.asarray(a, float), dtype=self.Kx.dtype) for a in (z, v))
+        if z.ndim != 2 or v.ndim != 2 or len(z) != len(v) or len(z) == 0:
+            raise ValueError(f"rest states: need (R >= 1, n) states and (R, m) inputs, got "
+                             f"{tuple(z.shape)} and {tuple(v.shape)}")
+        self.register_buffer("rest_z", z, persistent=False)
+        self.register_buffer("rest_v", v, persistent=False)
+
+    def rest_loss(self) -> torch.Tensor:
+        """Mean squared gap between the model's steady state at each rest input and the rest
+        state seen in the data (scaled units): psi_e solves psi = A(v) psi + Ku psi_u(v); with
+        ``conserve``, (I - P) of that and P psi_e = P psi_x(z) (the trajectory's totals)."""
+        if getattr(self, "rest_z", None) is None:
+            raise RuntimeError("model.rest_weight > 0 but set_rest_states was never called")
+        z, v = self.rest_z.to(self.Kx.dtype), self.rest_v.to(self.Kx.dtype)
+        rhs = self.psi_u(v) @ self.Ku.T
+        eye = torch.eye(self.nl, dtype=rhs.dtype)
+        M = eye - self.raw_transition(v)
+        if self.conserve:
+            P = self._projector(rhs.dtype)
+            M = (eye - P) @ M + P
+            rhs = rhs - rhs @ P + self.psi_x(z) @ P
+        psi = torch.linalg.solve(M, rhs.unsqueeze(-1)).squeeze(-1)
+        return (psi[:, : self.n_states] - z).pow(2).mean()
+
+    def _projector(self, dtype: torch.dtype = torch.float64) -> torch.Tensor:
+        P = self.conserved_projector
+        if float(torch.trace(P)) < 0.5:
+            raise RuntimeError("model.conserve=true but set_conserved was never called")
+        return P.to(dtype)
 
     def psi_x(self, z: torch.Tensor) -> torch.Tensor:
         """State-inclusive state observables."""
@@ -146,6 +216,8 @@ class DeepKoopman(nn.Module):
         elif self.mixed == "sep_ux":
             out = out + mixed_features("sep_ux", psi,
                                        pu[..., : self.mixed_inputs]) @ self.Kxu.T
+        if self.conserve:  # (I - P) out + P psi: the totals W psi carried over exactly
+            out = out - (out - psi) @ self.conserved_projector.to(out.dtype)
         return out
 
     def rollout(self, z0: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
@@ -158,11 +230,23 @@ class DeepKoopman(nn.Module):
             out.append(psi[..., : self.n_states])
         return torch.stack(out, dim=1)
 
-    def transition(self, v: torch.Tensor) -> torch.Tensor:
-        """A(v) = Kx + K_xu M_u(v) of ``sep_ux`` for scaled inputs v (B, m): (B, nL, nL)."""
+    def raw_transition(self, v: torch.Tensor) -> torch.Tensor:
+        """A(v) = Kx + K_xu M_u(v) of ``sep_ux`` for scaled inputs v (B, m) ((B, nL, nL);
+        Kx for the additive form), before the conservation projection."""
+        if self.mixed == "none":
+            return self.Kx.expand(*v.shape[:-1], self.nl, self.nl)
         pu = self.psi_u(v)[..., : self.mixed_inputs]
         blocks = self.Kxu.reshape(self.nl, self.mixed_inputs, self.nl).transpose(0, 1)
         return self.Kx + torch.einsum("nj,jab->nab", pu, blocks)
+
+    def transition(self, v: torch.Tensor) -> torch.Tensor:
+        """The lifted transition at scaled inputs v (B, m): `raw_transition`, restricted to the
+        directions off the conserved totals when ``conserve`` ((I - P) A (I - P))."""
+        A = self.raw_transition(v)
+        if self.conserve:  # the dynamics off the conserved directions: (I - P) A (I - P)
+            keep = torch.eye(self.nl, dtype=A.dtype) - self._projector(A.dtype)
+            A = keep @ A @ keep
+        return A
 
     def full_mixed_matrix(self) -> torch.Tensor | None:
         """K_xu over all psi_u features (zero columns for those left out by
@@ -185,16 +269,30 @@ class DeepKoopman(nn.Module):
         one_step = (psi[:, 1:] - pred).pow(2).mean()
         terms = {"one_step": one_step}
         total = one_step
+        if self.conserve:
+            self._projector()  # refuse to train a conserving model without its rows
         if self.multistep_weight > 0:
             h = min(self.horizon, v.shape[1])
             multi = (self.rollout(z[:, 0], v[:, :h]) - z[:, 1 : h + 1]).pow(2).mean()
             terms["multistep"] = multi
             total = total + self.multistep_weight * multi
         if self.stability_weight > 0:
-            excess = torch.relu(spectral_bound(self.transition(input_box(v))) -
-                                self.stability_radius)
+            if self.mixed == "sep_ux":  # A(u) at the batch's inputs and its box corners
+                excess = torch.relu(spectral_bound(self.transition(input_box(v))) -
+                                    self.stability_radius)
+            else:  # one matrix, Kx (N^T Kx N on the class): its exact spectral radius
+                A = self.Kx
+                if self.conserve:  # N: orthonormal basis off the conserved directions
+                    lam, vec = torch.linalg.eigh(self._projector(A.dtype))
+                    N = vec[:, lam < 0.5]
+                    A = N.T @ A @ N
+                rho = torch.linalg.eigvals(A).abs().max()
+                excess = torch.relu(rho - self.stability_radius)
             terms["stability"] = excess.pow(2).mean()
             total = total + self.stability_weight * terms["stability"]
+        if self.rest_weight > 0:
+            terms["rest"] = self.rest_loss()
+            total = total + self.rest_weight * terms["rest"]
         if self.lambda1 > 0:
             mats = [self.Kx, self.Ku] + ([self.Kxu] if self.Kxu is not None else [])
             total = total + self.lambda1 * sum(torch.linalg.matrix_norm(k, ord=2) for k in mats)
@@ -209,9 +307,14 @@ class DeepKoopman(nn.Module):
         net = copy.deepcopy(self).double().eval()
         for p in net.parameters():
             p.requires_grad_(False)
+        Kx, Ku = net.Kx.detach().clone(), net.Ku.detach().clone()
+        Kxu = None if net.Kxu is None else net.full_mixed_matrix().detach().clone()
+        if self.conserve:  # the effective blocks of `step`
+            P = net._projector()
+            Kx, Ku = Kx - P @ Kx + P, Ku - P @ Ku
+            Kxu = None if Kxu is None else Kxu - P @ Kxu
         return KoopmanModel(
-            Kx=net.Kx.detach().clone(), Ku=net.Ku.detach().clone(),
-            Kxu=None if net.Kxu is None else net.full_mixed_matrix().detach().clone(),
+            Kx=Kx, Ku=Ku, Kxu=Kxu,
             lift_x=net.psi_x, lift_u=net.psi_u,
             lift_xu=net.psi_xu if self.mixed == "full" else None,
             x_scaler=x_scaler, u_scaler=u_scaler, n_states=self.n_states,
