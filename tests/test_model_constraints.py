@@ -84,6 +84,16 @@ def test_tiny_promoter_pipeline_with_a_conserving_model(store):
     m = run.data.metrics
     assert m["Kx_conservation_leak_Kx"] < 1e-10 and m["Kx_conservation_leak_Ku"] < 1e-10
     assert np.isfinite(m["regret"])
+    assert 1 <= m["n_rest_trajectories"] <= 6 and m["train_rest"] > 0  # the preset's rest loss
+
+
+def test_no_training_trajectory_at_rest_fails_the_run_naming_the_key(store):
+    cfg = compose_config([*PROMOTER_TINY, "model.rest_tol=1e-9", f"tracking.tracking_uri={store}"])
+    with pytest.raises(ValueError, match="model.rest_tol"):
+        run_job(cfg)
+    client = mlflow.MlflowClient(store)
+    (run,) = client.search_runs([client.get_experiment_by_name("ssprog").experiment_id])
+    assert run.info.status == "FAILED" and "model.rest_tol" in run.data.tags["error"]
 
 
 def _linear_rest_data(n: int = 6) -> tuple[np.ndarray, np.ndarray]:

@@ -33,6 +33,7 @@ PROMOTER_TINY = [
     "program.verify.true_grid=3", "program.verify.n_refine=0", "program.verify.n_random=2",
     "program.verify.max_time=50", "system.dt=5.0",  # dt 5: fewer RK4 sub-steps than the preset
     "tracking.log_model=false", "torch_threads=1",
+    "model.rest_tol=0.05",  # 25 samples at dt 5 do not reach the preset's 1e-6 rest test
 ]
 
 

@@ -27,11 +27,21 @@ program:
     n_refine: 2
 model:
   horizon: 20  # multi-step loss over 500 time units (2 e-folds of the slow mode at u = (1, 1))
+  # every lifted step keeps the activator, RNAP and DNA totals exactly (without it the fitted
+  # Kx leaked them by ~0.02-0.03 and two seeds of three had no usable class steady state)
+  conserve: true
+  # the slowest true class mode is 0.99875 per 25-time-unit step (u = (0.01, 0.01)): keep the
+  # model's class operator below 0.9995 (seeds 1 and 2 reached 1.0001-1.0003 without it)
+  stability_weight: 10.0
+  stability_radius: 0.9995
+  # fit the model's class steady state to the rest states of the training trajectories (all
+  # 56 end within 1e-6 of rest at dt = 25): this is the map the program optimises
+  rest_weight: 1.0
 optimizer:
   lr: 3e-3  # the measured runs' step (the IFFL-tuned default 1e-2 was not tried here)
 trainer:
-  # bounded budget on a shared CPU; seed 0 stopped early at epoch 24, seed 1 ran all 40
-  # (~15-40 s/epoch under contention)
+  # bounded budget on a shared CPU; seeds 0 / 1 / 2 stopped early after 23 / 24 / 29 epochs
+  # (fit 186-314 s, ~8-12 s/epoch, the other core busy)
   max_epochs: 40
   max_time: "00:00:20:00"
   early_stopping_patience: 15
