@@ -69,6 +69,12 @@ CASES = [
     (["optimizer.lr=0"], "optimizer.lr: must be > 0, got 0.0"),
     (["program.sense=up"], "program.sense: must be 'max' or 'min', got 'up'"),
     (["tracking.tracking_uri=mlruns"], "tracking.tracking_uri: 'mlruns' is not a URI"),
+    (["dataset=ramp_inputs", "dataset.generator.input_scale=lin"],
+     "dataset.generator.input_scale: must be 'linear' or 'log', got 'lin'"),
+    (["dataset=ramp_inputs", "dataset.generator.input_scale=log"],
+     "dataset.generator.input_scale: log needs system.input_low > 0, got [0.0, 0.0]"),
+    (["model.conserve=true"], "model.conserve: system 'iffl' has no conservation laws to keep"),
+    (["model.rest_weight=-1"], "model.rest_weight: >= 0"),
 ]
 
 
