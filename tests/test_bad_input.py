@@ -73,6 +73,8 @@ CASES = [
      "dataset.generator.input_scale: must be 'linear' or 'log', got 'lin'"),
     (["dataset=ramp_inputs", "dataset.generator.input_scale=log"],
      "dataset.generator.input_scale: log needs system.input_low > 0, got [0.0, 0.0]"),
+    (["dataset=ramp_inputs", "dataset.generator.start=middle"],
+     "dataset.generator.start: must be 'random' or 'low', got 'middle'"),
     (["model.conserve=true"], "model.conserve: system 'iffl' has no conservation laws to keep"),
     (["model.rest_weight=-1"], "model.rest_weight: >= 0"),
 ]

@@ -168,3 +168,24 @@ def test_tiny_pipeline_on_the_corrected_model_reports_a_regret(store):
     m = run.data.metrics
     assert np.isfinite(m["regret"]) and m["regret"] >= -1e-6
     assert m["Kx_class_spectral_radius"] < 1
+
+
+@pytest.mark.parametrize("scale", ["linear", "log"])
+def test_ramp_start_and_scale_options_shape_the_input_distribution(scale):
+    """start=low ramps rise from the box's lower bound to one draw (end values spread over the
+    box); the default rises between two draws (ends skewed high). log draws cover low doses."""
+    system = CombinatorialPromoter(**{**BOX, "dt": 50.0, "max_step": 1.0})
+    kw = dict(n_trajectories=400, n_steps=3, x0_low=0.0, x0_high=1.0, tau_low=1.0, tau_high=2.0,
+              seed=0, input_scale=scale)
+    low = ramp_inputs(system, start="low", **kw)
+    rand = ramp_inputs(system, **kw)
+    slow = ramp_inputs(system, start="low", **{**kw, "tau_low": 1e7, "tau_high": 1e7})
+    assert np.allclose(slow.U, 0.01, atol=1e-5)  # tau >> window: the inputs stay at the start
+    ends_low, ends_rand = low.U[:, -1], rand.U[:, -1]
+    assert np.all((ends_low >= 0.01) & (ends_low <= 1.0))
+    assert np.all(np.diff(low.U, axis=1) >= 0)
+    assert (ends_low < 0.1).mean() > (3 if scale == "linear" else 1.5) * (ends_rand < 0.1).mean()
+    if scale == "log":  # log-uniform draws: about a half below 0.1
+        assert 0.35 < (ends_low < 0.1).mean() < 0.65
+    with pytest.raises(ValueError, match="dataset.generator.start"):
+        ramp_inputs(system, start="middle", **kw)

@@ -15,6 +15,7 @@ generator:
   tau_high: 2000.0
   substeps: 1
   input_scale: linear  # linear | log (log-uniform start / end values, for doses over decades)
+  start: random  # random: from the lower to the higher of two draws | low: from input_low
 n_val: 8
 n_test: 16
 batch_size: 256

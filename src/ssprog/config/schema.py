@@ -49,6 +49,7 @@ class RampInputsConfig:
     tau_high: float = 2000.0
     substeps: int = 1
     input_scale: str = "linear"  # linear | log: how the ramps' start and end values are drawn
+    start: str = "random"  # random (a <= b, two draws) | low (from input_low to one draw)
 
 
 @dataclass

@@ -115,6 +115,9 @@ def validate(cfg: DictConfig) -> Validated:
         _require(gen.n_trajectories - d.n_val - d.n_test >= 1, "dataset.n_test",
                  f"n_val={d.n_val} + n_test={d.n_test} leave no training trajectory out of "
                  f"{gen.n_trajectories}")
+    if "start" in gen:
+        _require(gen.start in ("random", "low"), "dataset.generator.start",
+                 f"must be 'random' or 'low', got {gen.start!r}")
     if "input_scale" in gen:
         _require(gen.input_scale in ("linear", "log"), "dataset.generator.input_scale",
                  f"must be 'linear' or 'log', got {gen.input_scale!r}")

@@ -66,6 +66,7 @@ def ramp_inputs(
     substeps: int = 1,
     seed: int = 0,
     input_scale: str = "linear",
+    start: str = "random",
 ) -> TrajectoryData:
     """Trajectories from random initial states, each under its own saturating ramp.
 
@@ -73,8 +74,11 @@ def ramp_inputs(
     of two draws in the input box, uniform (``input_scale="linear"``) or log-uniform (``"log"``,
     for inducer doses spanning decades: low end values become as common as high ones), and tau
     log-uniform in [tau_low, tau_high] (time units): continuous,
-    monotonically increasing and inside the box. The simulation evaluates u(t) inside every RK4
-    stage; the recorded per-step input is its value at the middle of each sample interval.
+    monotonically increasing and inside the box. ``start="low"``: every ramp starts at the
+    box's lower bound (inducer added at t = 0) and rises to one such draw, so the end values are
+    uniform (or log-uniform) instead of the larger of two draws. The simulation evaluates u(t)
+    inside every RK4 stage; the recorded per-step input is its value at the middle of each
+    sample interval.
     """
     _check_counts(n_trajectories, n_steps)
     if not 0 < tau_low <= tau_high:
@@ -82,6 +86,8 @@ def ramp_inputs(
                          f"{tau_low}, {tau_high}")
     if input_scale not in ("linear", "log"):
         raise ValueError(f"dataset.generator.input_scale: 'linear' or 'log', got {input_scale!r}")
+    if start not in ("random", "low"):
+        raise ValueError(f"dataset.generator.start: 'random' or 'low', got {start!r}")
     if input_scale == "log" and np.any(np.asarray(system.input_low) <= 0):
         raise ValueError("dataset.generator.input_scale=log needs system.input_low > 0, got "
                          f"{np.asarray(system.input_low).tolist()}")
@@ -89,13 +95,17 @@ def ramp_inputs(
     x0 = _initial_states(system, n_trajectories, x0_low, x0_high, rng)
     shape = (n_trajectories, system.n_inputs)
     warp, unwarp = (np.log, np.exp) if input_scale == "log" else (np.asarray, np.asarray)
-    ends = np.sort(unwarp(rng.uniform(warp(system.input_low), warp(system.input_high),
-                                      size=(2, *shape))), axis=0)
-    start, rise = ends[0], ends[1] - ends[0]
+    draws = unwarp(rng.uniform(warp(system.input_low), warp(system.input_high),
+                               size=(2, *shape)))
+    if start == "low":
+        lo, hi = np.broadcast_to(np.asarray(system.input_low, float), shape), draws[0]
+    else:
+        lo, hi = np.sort(draws, axis=0)
+    rise = hi - lo
     tau = np.exp(rng.uniform(np.log(tau_low), np.log(tau_high), size=shape))
 
     def u(t: float) -> np.ndarray:
-        return start + rise * -np.expm1(-t / tau)
+        return lo + rise * -np.expm1(-t / tau)
 
     X = rk4(system, x0, u, n_steps - 1, substeps=substeps)
     mid = (np.arange(n_steps - 1) + 0.5) * system.dt
