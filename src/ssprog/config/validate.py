@@ -6,7 +6,6 @@ import dataclasses
 import difflib
 from dataclasses import dataclass
 
-import numpy as np
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
@@ -115,15 +114,13 @@ def validate(cfg: DictConfig) -> Validated:
         _require(gen.n_trajectories - d.n_val - d.n_test >= 1, "dataset.n_test",
                  f"n_val={d.n_val} + n_test={d.n_test} leave no training trajectory out of "
                  f"{gen.n_trajectories}")
-    if "start" in gen:
-        _require(gen.start in ("random", "low"), "dataset.generator.start",
-                 f"must be 'random' or 'low', got {gen.start!r}")
-    if "input_scale" in gen:
-        _require(gen.input_scale in ("linear", "log"), "dataset.generator.input_scale",
-                 f"must be 'linear' or 'log', got {gen.input_scale!r}")
-        _require(gen.input_scale != "log" or all(lo > 0 for lo in system.input_low),
-                 "dataset.generator.input_scale",
-                 f"log needs system.input_low > 0, got {np.asarray(system.input_low).tolist()}")
+    if "input_scale" in gen and "start" in gen:  # ramp_inputs
+        from ssprog.data.generators import check_ramp_options
+
+        try:
+            check_ramp_options(system, gen.input_scale, gen.start)
+        except ValueError as err:  # its message starts with the key
+            raise ConfigError(str(err)) from err
     if "n_steps" in gen:
         _require(gen.n_steps >= 2, "dataset.generator.n_steps", f"must be >= 2, got {gen.n_steps}")
         if "horizon" in cfg.model:

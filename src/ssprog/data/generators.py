@@ -55,6 +55,18 @@ def step_inputs(
     return TrajectoryData(X, U, system.dt, system.state_names, system.input_names)
 
 
+def check_ramp_options(system: System, input_scale: str, start: str) -> None:
+    """Refuse unknown ``input_scale`` / ``start`` values of `ramp_inputs` (naming the key)."""
+    if input_scale not in ("linear", "log"):
+        raise ValueError(f"dataset.generator.input_scale: must be 'linear' or 'log', got "
+                         f"{input_scale!r}")
+    if start not in ("random", "low"):
+        raise ValueError(f"dataset.generator.start: must be 'random' or 'low', got {start!r}")
+    if input_scale == "log" and np.any(np.asarray(system.input_low) <= 0):
+        raise ValueError("dataset.generator.input_scale: log needs system.input_low > 0, got "
+                         f"{np.asarray(system.input_low).tolist()}")
+
+
 def ramp_inputs(
     system: System,
     n_trajectories: int = 80,
@@ -84,13 +96,7 @@ def ramp_inputs(
     if not 0 < tau_low <= tau_high:
         raise ValueError(f"dataset.tau_low / tau_high: need 0 < tau_low <= tau_high, got "
                          f"{tau_low}, {tau_high}")
-    if input_scale not in ("linear", "log"):
-        raise ValueError(f"dataset.generator.input_scale: 'linear' or 'log', got {input_scale!r}")
-    if start not in ("random", "low"):
-        raise ValueError(f"dataset.generator.start: 'random' or 'low', got {start!r}")
-    if input_scale == "log" and np.any(np.asarray(system.input_low) <= 0):
-        raise ValueError("dataset.generator.input_scale=log needs system.input_low > 0, got "
-                         f"{np.asarray(system.input_low).tolist()}")
+    check_ramp_options(system, input_scale, start)
     rng = np.random.default_rng(seed)
     x0 = _initial_states(system, n_trajectories, x0_low, x0_high, rng)
     shape = (n_trajectories, system.n_inputs)

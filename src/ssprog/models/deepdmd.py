@@ -154,6 +154,16 @@ class DeepKoopman(nn.Module):
         Q = torch.linalg.qr(W.T).Q
         self.conserved_projector.copy_(Q @ Q.T)
 
+    def class_basis(self) -> torch.Tensor:
+        """N (nL, nL - r): an orthonormal basis off the conserved directions, derived from the
+        projector once and again only after it changes (`set_conserved`, loading weights)."""
+        P = self._projector()
+        cached = getattr(self, "_class_basis", None)
+        if cached is None or cached[0] != P._version:
+            lam, vec = torch.linalg.eigh(P)
+            self._class_basis = (P._version, vec[:, lam < 0.5])
+        return self._class_basis[1]
+
     def set_rest_states(self, z: torch.Tensor | np.ndarray, v: torch.Tensor | np.ndarray) -> None:
         """Scaled states z (R, n) at rest under scaled constant inputs v (R, m) (training
         trajectories' last samples), for the ``rest_weight`` term; not saved with the model."""
@@ -170,7 +180,7 @@ class DeepKoopman(nn.Module):
         ``conserve``, (I - P) of that and P psi_e = P psi_x(z) (the trajectory's totals)."""
         if getattr(self, "rest_z", None) is None:
             raise RuntimeError("model.rest_weight > 0 but set_rest_states was never called")
-        z, v = self.rest_z.to(self.Kx.dtype), self.rest_v.to(self.Kx.dtype)
+        z, v = self.rest_z, self.rest_v
         rhs = self.psi_u(v) @ self.Ku.T
         eye = torch.eye(self.nl, dtype=rhs.dtype)
         M = eye - self.raw_transition(v)
@@ -282,9 +292,8 @@ class DeepKoopman(nn.Module):
                                     self.stability_radius)
             else:  # one matrix, Kx (N^T Kx N on the class): its exact spectral radius
                 A = self.Kx
-                if self.conserve:  # N: orthonormal basis off the conserved directions
-                    lam, vec = torch.linalg.eigh(self._projector(A.dtype))
-                    N = vec[:, lam < 0.5]
+                if self.conserve:
+                    N = self.class_basis().to(A.dtype)
                     A = N.T @ A @ N
                 rho = torch.linalg.eigvals(A).abs().max()
                 excess = torch.relu(rho - self.stability_radius)
