@@ -3,13 +3,18 @@ with the joblib launcher (``hydra/launcher=parallel``: 2 worker processes, 1 tor
 each), timed in one run from a scratch directory; each sweep must end with 16 FINISHED
 children under its one parent run.
 
-    python benchmarks/sweep_joblib.py [--jobs 16] [--job default|tiny] [--workdir DIR]
-                                      [--out result.json] [OVERRIDE ...]
+    python benchmarks/sweep_joblib.py [--jobs 16] [--job default|tiny] [--rounds 1]
+                                      [--workdir DIR] [--out result.json] [OVERRIDE ...]
 
 ``--job default`` (the default) sweeps the default IFFL job (100 trajectories, deepDMD, x3
 program, true-ODE verification, figures) cut to 10 epochs: each job is ~15 s of real work, like
 a user's sweep. ``--job tiny`` sweeps the seconds-long smoke job (``experiment=tiny``), where
 the fixed costs (start-up, imports in every worker, the report) weigh most.
+
+``--rounds 2`` times the pair twice in the order basic, joblib, joblib, basic (each sweep in a
+store of its own, created before it is timed): the speedup is then the ratio of the summed
+wall times, which cancels a machine whose speed drifts linearly during the run (on a shared
+host the same basic sweep has taken 148-247 s).
 
 ``parallel_ceiling`` (before and after the sweeps) runs a CPU-bound kernel of the jobs' own
 work once alone and twice at once: 2 x alone / both is the most two workers can gain on this
@@ -91,22 +96,36 @@ def main() -> None:
     ap.add_argument("--workdir", type=Path, default=None)
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--joblib-first", action="store_true", help="time the joblib sweep first")
+    ap.add_argument("--rounds", type=int, default=1,
+                    help="time the pair this many times, alternating the order (ABBA...)")
     ap.add_argument("overrides", nargs="*", help="extra job overrides, e.g. trainer.max_epochs=20")
     args = ap.parse_args()
     workdir = args.workdir or Path(tempfile.mkdtemp(prefix="ssprog-bench-"))
-    workdir.mkdir(parents=True, exist_ok=True)
-    uri = f"sqlite:///{workdir.resolve() / 'mlflow.db'}"
-    ensure_experiment(uri, "ssprog")  # the store exists before either sweep is timed
-    order = ["parallel", "basic"] if args.joblib_first else ["basic", "parallel"]
+    first = ["parallel", "basic"] if args.joblib_first else ["basic", "parallel"]
     ceiling_before = parallel_ceiling()
     job = [*JOBS[args.job], *args.overrides]
-    timed = {launcher: sweep(launcher, args.jobs, uri, workdir, job)
-             for launcher in order}
-    basic, joblib = timed["basic"], timed["parallel"]
-    result = {"jobs": args.jobs, "job_overrides": job, "basic": basic,
-              "joblib": joblib, "speedup": round(basic["wall_s"] / joblib["wall_s"], 3),
-              "speedup_jobs_only": round(basic["children_span_s"] / joblib["children_span_s"], 3),
-              "order": order, "target": 1.6, "workdir": str(workdir),
+    rounds = []
+    for r in range(args.rounds):
+        order = first if r % 2 == 0 else first[::-1]
+        timed = {}
+        for launcher in order:
+            sub = workdir / f"round{r}" / launcher
+            sub.mkdir(parents=True, exist_ok=True)
+            uri = f"sqlite:///{sub.resolve() / 'mlflow.db'}"
+            ensure_experiment(uri, "ssprog")  # the store exists before the sweep is timed
+            timed[launcher] = sweep(launcher, args.jobs, uri, sub, job)
+        rounds.append({"order": order, "basic": timed["basic"], "joblib": timed["parallel"],
+                       "speedup": round(timed["basic"]["wall_s"]
+                                        / timed["parallel"]["wall_s"], 3)})
+
+    def total(launcher: str, key: str) -> float:
+        return sum(r[launcher][key] for r in rounds)
+
+    result = {"jobs": args.jobs, "job_overrides": job, "rounds": rounds,
+              "speedup": round(total("basic", "wall_s") / total("joblib", "wall_s"), 3),
+              "speedup_jobs_only": round(total("basic", "children_span_s")
+                                         / total("joblib", "children_span_s"), 3),
+              "target": 1.6, "workdir": str(workdir),
               # measured before and after the sweeps: the machine's load can change between
               "parallel_ceiling": [ceiling_before, parallel_ceiling()]}
     text = json.dumps(result, indent=2)

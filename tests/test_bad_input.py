@@ -74,7 +74,9 @@ CASES = [
     (["dataset=ramp_inputs", "dataset.generator.input_scale=log"],
      "dataset.generator.input_scale: log needs system.input_low > 0, got [0.0, 0.0]"),
     (["dataset=ramp_inputs", "dataset.generator.start=middle"],
-     "dataset.generator.start: must be 'random' or 'low', got 'middle'"),
+     "dataset.generator.start: must be one of ['random', 'low', 'below'], got 'middle'"),
+    (["dataset.generator.on_class=true"],
+     "dataset.generator.on_class: system 'iffl' has no conservation laws, so no class to draw on"),
     (["model.conserve=true"], "model.conserve: system 'iffl' has no conservation laws to keep"),
     (["model.rest_weight=-1"], "model.rest_weight: >= 0"),
 ]

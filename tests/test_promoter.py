@@ -170,10 +170,29 @@ def test_tiny_pipeline_on_the_corrected_model_reports_a_regret(store):
     assert m["Kx_class_spectral_radius"] < 1
 
 
+def test_on_class_initial_states_carry_the_totals_of_x0():
+    """on_class draws keep the non-pivot species' draws and solve one species per law from the
+    totals of system.x0; a box whose other species exceed a total is refused, naming the key."""
+    system = CombinatorialPromoter(**BOX, x0=[1.0, 1.0, 0, 0, 1.0, 0, 0, 0, 1.0, 0, 0])
+    low = [0.5, 0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0, 0.5, 0.0, 0.0]
+    high = [1.5, 20.0, 0.2, 0.2, 1.5, 0.2, 0.2, 0.2, 1.5, 0.2, 0.2]
+    kw = dict(n_trajectories=50, n_steps=2, x0_low=low, x0_high=high, seed=3)
+    free, on = ramp_inputs(system, **kw).X[:, 0], ramp_inputs(system, on_class=True, **kw).X[:, 0]
+    C = system.conservation_laws()
+    assert np.allclose(on @ C.T, C @ system.x0, atol=1e-12)
+    assert np.all(on >= 0)
+    assert np.ptp(free @ C.T, axis=0).min() > 0.3  # without it the totals spread widely
+    moved = np.flatnonzero(np.any(on != free, axis=0))
+    assert [system.state_names[i] for i in moved] == ["x0", "x4", "x8"]  # the free species
+    with pytest.raises(ValueError, match="dataset.generator.on_class: .* would be negative"):
+        ramp_inputs(system, on_class=True, **{**kw, "x0_high": [1.5, 20.0, *[0.6] * 9]})
+
+
 @pytest.mark.parametrize("scale", ["linear", "log"])
 def test_ramp_start_and_scale_options_shape_the_input_distribution(scale):
     """start=low ramps rise from the box's lower bound to one draw (end values spread over the
-    box); the default rises between two draws (ends skewed high). log draws cover low doses."""
+    box); the default rises between two draws (ends skewed high); start=below ends where low
+    does but starts anywhere below. log draws cover low doses."""
     system = CombinatorialPromoter(**{**BOX, "dt": 50.0, "max_step": 1.0})
     kw = dict(n_trajectories=400, n_steps=3, x0_low=0.0, x0_high=1.0, tau_low=1.0, tau_high=2.0,
               seed=0, input_scale=scale)
@@ -187,5 +206,13 @@ def test_ramp_start_and_scale_options_shape_the_input_distribution(scale):
     assert (ends_low < 0.1).mean() > (3 if scale == "linear" else 1.5) * (ends_rand < 0.1).mean()
     if scale == "log":  # log-uniform draws: about a half below 0.1
         assert 0.35 < (ends_low < 0.1).mean() < 0.65
+    # below: the same end draws as start=low, but each ramp starts between input_low and them
+    below = ramp_inputs(system, start="below", **kw)
+    starts = ramp_inputs(system, start="below", **{**kw, "tau_low": 1e7, "tau_high": 1e7}).U[:, 0]
+    assert np.allclose(below.U[:, -1], ends_low)
+    assert np.all((starts >= 0.01 - 1e-9) & (starts <= below.U[:, -1] + 1e-9))
+    frac = np.log(starts / 0.01) / np.log(ends_low / 0.01) if scale == "log" else \
+        (starts - 0.01) / (ends_low - 0.01)
+    assert 0.4 < frac.mean() < 0.6 and frac.std() > 0.2  # uniform below the end, not all low
     with pytest.raises(ValueError, match="dataset.generator.start"):
         ramp_inputs(system, start="middle", **kw)

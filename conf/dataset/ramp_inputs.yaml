@@ -16,6 +16,8 @@ generator:
   substeps: 1
   input_scale: linear  # linear | log (log-uniform start / end values, for doses over decades)
   start: random  # random: from the lower to the higher of two draws | low: from input_low
+  # | below: end value one draw, start uniform between input_low and it
+  on_class: false  # true: initial states with the conserved totals of system.x0
 n_val: 8
 n_test: 16
 batch_size: 256

@@ -34,6 +34,7 @@ class StepInputsConfig:
     x0_high: Any = 10.0
     substeps: int = 2
     n_unforced: int = 0  # extra trajectories with u = 0 (two-stage DMDc)
+    on_class: bool = False  # initial states with the conserved totals of system.x0
 
 
 @dataclass
@@ -49,7 +50,8 @@ class RampInputsConfig:
     tau_high: float = 2000.0
     substeps: int = 1
     input_scale: str = "linear"  # linear | log: how the ramps' start and end values are drawn
-    start: str = "random"  # random (a <= b, two draws) | low (from input_low to one draw)
+    start: str = "random"  # random (a <= b, two draws) | low (from input_low) | below
+    on_class: bool = False  # initial states with the conserved totals of system.x0
 
 
 @dataclass

@@ -153,6 +153,9 @@ def validate(cfg: DictConfig) -> Validated:
             cfg.model[key] = value  # mbrl-lib style: sizes left as ??? come from the system
     _require(not cfg.model.get("conserve", False) or system.conservation_laws() is not None,
              "model.conserve", f"system '{system.name}' has no conservation laws to keep")
+    _require(not gen.get("on_class", False) or system.conservation_laws() is not None,
+             "dataset.generator.on_class",
+             f"system '{system.name}' has no conservation laws, so no class to draw on")
     if "_target_" in cfg.model and not cfg.model.get("_partial_", False):
         _build(cfg.model, "model")  # constructors check their arguments, naming the key
     if system.x0 is None:
