@@ -53,13 +53,16 @@ def test_huge_learning_rate_stops_at_once(tiny, store):
     assert_no_result(run, store)
 
 
-@pytest.mark.parametrize("what, message", [
-    ("loss", "non-finite training loss at epoch 1"),
-    ("predictions", "non-finite validation multi-step error at epoch 1"),
+@pytest.mark.parametrize("what, patience, message, calls", [
+    ("loss", 3, "non-finite training loss at epoch 1", 1),
+    ("predictions", 1, "non-finite validation multi-step error at epoch 1", 1),
+    ("predictions", 2, "non-finite validation multi-step error in epochs 1-2", 2),
 ])
-def test_divergence_after_an_epoch_keeps_what_was_logged(tiny, store, monkeypatch, what, message):
-    """NaN loss / exploding multi-step predictions from epoch 1 on: training stops in epoch 1,
-    the run is FAILED naming the epoch, and epoch 0's metrics and checkpoint are kept."""
+def test_divergence_after_an_epoch_keeps_what_was_logged(tiny, store, monkeypatch, what,
+                                                         patience, message, calls):
+    """NaN loss from epoch 1 on stops training at once; exploding multi-step predictions stop
+    it after trainer.diverge_patience epochs in a row. The run is FAILED naming the epochs, and
+    epoch 0's metrics and checkpoint are kept."""
     poisoned_calls = []
     at_epoch_start(monkeypatch, 1, lambda lit: setattr(lit.net, "_poisoned", True))
     if what == "loss":
@@ -84,15 +87,48 @@ def test_divergence_after_an_epoch_keeps_what_was_logged(tiny, store, monkeypatc
         monkeypatch.setattr(DeepKoopman, "rollout", rollout)
 
     with pytest.raises(TrainingDiverged, match=message):
-        run_job(compose_config([*tiny, *FAST]))
-    assert len(poisoned_calls) == 1  # stopped at the first non-finite value
+        run_job(compose_config([*tiny, *FAST, f"trainer.diverge_patience={patience}",
+                                "trainer.max_epochs=4"]))
+    assert len(poisoned_calls) == calls  # stopped at the first (patience-th) non-finite value
     run = only_run(store)
     rid = run.info.run_id
     assert run.info.status == "FAILED" and message in run.data.tags["error"]
     assert run.data.tags["error_type"] == "TrainingDiverged"
-    assert len(history(store, rid, "val_multistep_rel_err")) == 1  # epoch 0, kept
+    vals = [v for _, v in history(store, rid, "val_multistep_rel_err")]
+    assert np.isfinite(vals[0]) and all(v > 1e300 for v in vals[1:])  # epoch 0 kept
     assert len(history(store, rid, "train_loss")) >= 1
     assert "checkpoints/last.ckpt" in artifacts(store, rid)
+    assert_no_result(run, store)
+
+
+def test_overflowing_rollouts_in_one_epoch_do_not_fail_the_run(tiny, store, monkeypatch):
+    """Validation rollouts that overflow in epoch 0 only (an untrained model) are logged as
+    inf and training goes on; the best checkpoint is a later, finite epoch."""
+    at_epoch_start(monkeypatch, 0, lambda lit: setattr(lit.net, "_poisoned",
+                                                       lit.current_epoch == 0))
+    original = DeepKoopman.rollout
+
+    def rollout(self, z0, v):
+        out = original(self, z0, v)
+        return out * float("inf") if getattr(self, "_poisoned", False) and \
+            not torch.is_grad_enabled() else out
+    monkeypatch.setattr(DeepKoopman, "rollout", rollout)
+    run_job(compose_config([*tiny, *FAST]))
+    run = only_run(store)
+    vals = [v for _, v in history(store, run.info.run_id, "val_multistep_rel_err")]
+    assert run.info.status == "FINISHED" and vals[0] > 1e300 and np.isfinite(vals[1:]).all()
+    assert np.isclose(run.data.metrics["best_val_multistep_rel_err"], min(vals[1:]))
+
+
+def test_rollouts_that_overflow_in_every_epoch_fail_the_run(tiny, store, monkeypatch):
+    """Fewer epochs than trainer.diverge_patience, all overflowing: FAILED, no model used."""
+    original = DeepKoopman.rollout
+    monkeypatch.setattr(DeepKoopman, "rollout", lambda self, z0, v: original(self, z0, v) * (
+        float("inf") if not torch.is_grad_enabled() else 1.0))
+    with pytest.raises(TrainingDiverged, match="no epoch of 2 had a finite validation"):
+        run_job(compose_config([*tiny, *FAST, "trainer.max_epochs=2"]))
+    run = only_run(store)
+    assert run.info.status == "FAILED" and "no epoch of 2" in run.data.tags["error"]
     assert_no_result(run, store)
 
 

@@ -194,3 +194,33 @@ def test_additive_stability_penalty_on_the_class_ignores_the_conserved_direction
     terms = net.loss(z, v)
     assert 0.5 < rho < 0.999
     assert np.isclose(float(terms["stability"]), (rho - 0.3) ** 2, atol=1e-12)
+    net.stability_penalty = "linear"  # the exact penalty: the excess itself
+    assert np.isclose(float(net.loss(z, v)["stability"]), rho - 0.3, atol=1e-12)
+
+
+def test_linear_stability_penalty_holds_the_bound_where_the_squared_one_leaves_a_gap():
+    """Fit Kx of a tiny net to data from a system with radius 1.05 under a bound of 0.95: the
+    squared penalty (weight 1) settles above the bound, the linear one (same weight) at it."""
+    radii = {}
+    for penalty in ("squared", "linear"):
+        torch.manual_seed(0)
+        net = DeepKoopman(2, 1, n_lift_x=0, n_lift_u=0, width=4, depth=1, horizon=1,
+                          multistep_weight=0.0, stability_weight=1.0, stability_radius=0.95,
+                          stability_penalty=penalty).double()
+        A = torch.tensor([[1.05, 0.0], [0.0, 0.5]], dtype=torch.float64)
+        x = torch.randn(256, 2, dtype=torch.float64)
+        z = torch.stack([x, x @ A.T], 1)
+        v = torch.zeros(256, 1, 1, dtype=torch.float64)
+        opt = torch.optim.Adam(net.parameters(), lr=1e-2)
+        for _ in range(1500):
+            opt.zero_grad()
+            net.loss(z, v)["loss"].backward()
+            opt.step()
+        radii[penalty] = float(torch.linalg.eigvals(net.Kx.detach()).abs().max())
+    assert radii["squared"] > 0.97  # the quadratic penalty trades the bound for the fit
+    assert radii["linear"] < 0.955
+
+
+def test_an_unknown_stability_penalty_names_the_key():
+    with pytest.raises(ValueError, match="model.stability_penalty"):
+        DeepKoopman(2, 1, stability_penalty="cubic")

@@ -16,6 +16,11 @@ dataset:
     # worse: see experiments/paper/README.md)
     x0_low: [0.5, 0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0, 0.5, 0.0, 0.0]
     x0_high: [1.5, 20.0, 0.2, 0.2, 1.5, 0.2, 0.2, 0.2, 1.5, 0.2, 0.2]
+    # every trajectory has the activator, RNAP and DNA totals of system.x0 (the circuit being
+    # programmed): the free x0, x8, x4 are solved from the totals, the box entries above only
+    # set the other species. Measured (seeds 0-4): x6 regret 0 / 0 / 0 / 0 / 1.94 %, x10 0,
+    # test error 2.2-10.6 %; with totals spread over 0.5-2.3: x6 up to 2.36 %, test 7-9 %
+    on_class: true
   n_val: 8
   n_test: 16
   batch_size: 512
@@ -32,16 +37,20 @@ model:
   conserve: true
   # the slowest true class mode is 0.99875 per 25-time-unit step (u = (0.01, 0.01)): keep the
   # model's class operator below 0.9995 (seeds 1 and 2 reached 1.0001-1.0003 without it)
-  stability_weight: 10.0
+  # linear (exact) penalty, weight 100: with the squared one seed 2's class radius reached ~1.03
+  # (weight 10: rollouts overflowed) and seed 4's model was refused (weight 100: 1.00027);
+  # seeds 0, 1, 3 never reach the bound, so neither choice changes them
+  stability_weight: 100.0
   stability_radius: 0.9995
+  stability_penalty: linear
   # fit the model's class steady state to the rest states of the training trajectories (all
   # 56 end within 1e-6 of rest at dt = 25): this is the map the program optimises
   rest_weight: 1.0
 optimizer:
   lr: 3e-3  # the measured runs' step (the IFFL-tuned default 1e-2 was not tried here)
 trainer:
-  # bounded budget on a shared CPU; seeds 0 / 1 / 2 stopped early after 23 / 24 / 29 epochs
-  # (fit 186-314 s, ~8-12 s/epoch, the other core busy)
+  # bounded budget on a shared CPU; seeds 0-4 ran 37-40 epochs (fit 270-380 s, ~7-10 s per
+  # epoch, the other core busy)
   max_epochs: 40
   max_time: "00:00:20:00"
   early_stopping_patience: 15

@@ -15,6 +15,7 @@ input_constant: true
 mixed: none  # none | sep_ux | sep_xu | full (see experiments/mixed_terms)
 mixed_inputs: ${.n_inputs}  # separable forms: products with u itself (null: all of psi_u)
 stability_weight: null  # null: 10 for sep_ux (rho(A(u)) penalty), 0 otherwise
+stability_penalty: squared  # squared | linear (exact: holds the radius once the weight is large)
 conserve: false  # true: every lifted step keeps the system's conserved totals exactly
 rest_weight: 0.0  # > 0: also fit the model's steady state to trajectories that end at rest
 rest_tol: 1e-6  # at rest: last-step change |x_T - x_T-1| / |x_T| below this

@@ -11,4 +11,7 @@ check_val_every_n_epoch: 1
 log_every_n_steps: 10
 enable_progress_bar: true
 early_stopping_patience: 30
+# FAILED after this many epochs in a row whose validation rollouts overflow (logged as inf);
+# an early model's long rollouts can overflow while training is fine (1: fail at the first)
+diverge_patience: 3
 deterministic: true

@@ -113,6 +113,7 @@ class DeepDMDConfig:
     stability_weight: float | None = None  # sep_ux: penalty on rho(A(u)) > stability_radius
     # (null: 10 for sep_ux, 0 otherwise)
     stability_radius: float = 0.98
+    stability_penalty: str = "squared"  # squared | linear (exact penalty) excess over the radius
     conserve: bool = False  # keep the system's conserved totals exactly (rows set from data)
     rest_weight: float = 0.0  # loss on the model's steady state vs the data's rest states
     rest_tol: float = 1e-6  # a training trajectory is at rest if its last step changes < this
@@ -211,6 +212,7 @@ class TrainerConfig:
     log_every_n_steps: int = 10
     enable_progress_bar: bool = True
     early_stopping_patience: int | None = 30
+    diverge_patience: int = 3  # epochs in a row with overflowing validation rollouts -> FAILED
     deterministic: bool = True
 
 

@@ -133,6 +133,8 @@ def validate(cfg: DictConfig) -> Validated:
     if cfg.optimizer is not None and "lr" in cfg.optimizer:
         _require(cfg.optimizer.lr > 0, "optimizer.lr", f"must be > 0, got {cfg.optimizer.lr}")
     _require(cfg.trainer.max_epochs >= 1, "trainer.max_epochs", "must be >= 1")
+    _require(cfg.trainer.get("diverge_patience", 1) >= 1, "trainer.diverge_patience",
+             "must be >= 1")
     v = cfg.program.verify
     _require(v.tol > 0, "program.verify.tol", f"must be > 0, got {v.tol}")
     _require(v.max_time > 0, "program.verify.max_time", f"must be > 0, got {v.max_time}")

@@ -63,6 +63,8 @@ class DeepKoopman(nn.Module):
     of their box, so that the bilinear model stays stable on unseen inputs (None: on, with
     weight `DEFAULT_STABILITY_WEIGHT`, for ``sep_ux``; off otherwise). For the additive form
     the penalty is on the exact spectral radius of Kx (on the class, with ``conserve``).
+    ``stability_penalty``: the excess squared (default) or as is (``linear``, an exact
+    penalty: the bound holds at the optimum once the weight is large enough).
     ``rest_weight`` adds the gap between the model's steady state and the rest states seen in
     the data (`set_rest_states`): it trains the map u -> x_e that the program uses.
 
@@ -91,6 +93,7 @@ class DeepKoopman(nn.Module):
         lambda2: float = 0.0,
         stability_weight: float | None = None,
         stability_radius: float = 0.98,
+        stability_penalty: str = "squared",
         conserve: bool = False,
         rest_weight: float = 0.0,
         rest_tol: float = 1e-6,
@@ -112,7 +115,11 @@ class DeepKoopman(nn.Module):
             raise ValueError(f"model.rest_weight: >= 0, and > 0 only for model.mixed in "
                              f"{EXPLICIT_FORMS} (explicit steady states), got {rest_weight} "
                              f"with {mixed!r}")
+        if stability_penalty not in ("squared", "linear"):
+            raise ValueError(f"model.stability_penalty: 'squared' or 'linear', got "
+                             f"{stability_penalty!r}")
         self.stability_weight, self.stability_radius = stability_weight, stability_radius
+        self.stability_penalty = stability_penalty
         self.rest_weight, self.rest_tol = rest_weight, rest_tol
         self.input_constant = input_constant
         self.phi_x = dense(n_states, n_lift_x, width, depth, activation) if n_lift_x else None
@@ -297,7 +304,10 @@ class DeepKoopman(nn.Module):
                     A = N.T @ A @ N
                 rho = torch.linalg.eigvals(A).abs().max()
                 excess = torch.relu(rho - self.stability_radius)
-            terms["stability"] = excess.pow(2).mean()
+            # linear: an exact penalty (a large enough weight keeps rho <= radius exactly);
+            # squared: smooth, but the optimum always leaves an O(1/weight) violation
+            terms["stability"] = (excess if self.stability_penalty == "linear"
+                                  else excess.pow(2)).mean()
             total = total + self.stability_weight * terms["stability"]
         if self.rest_weight > 0:
             terms["rest"] = self.rest_loss()

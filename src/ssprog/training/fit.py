@@ -15,7 +15,7 @@ from lightning.pytorch.utilities.exceptions import SIGTERMException
 
 from ssprog.data.datamodule import TrajectoryDataModule
 from ssprog.models.deepdmd import DeepKoopman
-from ssprog.training.lit_module import KoopmanLitModule
+from ssprog.training.lit_module import KoopmanLitModule, TrainingDiverged
 
 MONITOR = "val_multistep_rel_err"
 
@@ -61,7 +61,8 @@ def fit_deepdmd(net: DeepKoopman, datamodule: TrajectoryDataModule, optimizer: C
     Returns facts about the fit: best score, epochs run, checkpoint paths, stop reason.
     """
     lit = KoopmanLitModule(net, optimizer, datamodule.x_scaler, scheduler=scheduler,
-                           monitor=MONITOR)
+                           monitor=MONITOR,
+                           diverge_patience=int(trainer_cfg.get("diverge_patience") or 1))
     ckpt = ModelCheckpoint(dirpath=ckpt_dir, filename="best", monitor=MONITOR, mode="min",
                            save_top_k=1)
     # every epoch (save_last=True would only copy best.ckpt when it improves): what a resume
@@ -88,6 +89,9 @@ def fit_deepdmd(net: DeepKoopman, datamodule: TrajectoryDataModule, optimizer: C
         lit.load_state_dict(state)
     net.cpu()
     score = ckpt.best_model_score
+    if score is None or not torch.isfinite(score):
+        raise TrainingDiverged(f"no epoch of {trainer.current_epoch} had a finite validation "
+                               "multi-step error (predictions exploded in every one)")
     return {"best_val_multistep_rel_err": float(score) if score is not None else float("nan"),
             "epochs": trainer.current_epoch, "best_checkpoint": best,
             "last_checkpoint": last.best_model_path,

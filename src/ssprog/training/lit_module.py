@@ -19,10 +19,14 @@ class KoopmanLitModule(L.LightningModule):
     """Trains ``net`` on scaled windows; validates by 99-step relative error in physical units."""
 
     def __init__(self, net: DeepKoopman, optimizer: Callable, x_scaler: Standardizer,
-                 scheduler: Callable | None = None, monitor: str = "val_multistep_rel_err"):
+                 scheduler: Callable | None = None, monitor: str = "val_multistep_rel_err",
+                 diverge_patience: int = 1):
         super().__init__()
         self.net, self.optimizer_factory, self.scheduler_factory = net, optimizer, scheduler
         self.x_scaler, self.monitor = x_scaler, monitor
+        self.diverge_patience = diverge_patience
+        self._exploded: list[int] = []  # consecutive epochs whose validation rollouts overflowed
+        self._val_finite = True
         self._reset_sums()
 
     def training_step(self, batch, batch_idx: int) -> torch.Tensor:
@@ -54,13 +58,26 @@ class KoopmanLitModule(L.LightningModule):
         norm = torch.linalg.vector_norm
         return (norm(pred - x, dim=(1, 2)) / norm(x, dim=(1, 2))).mean()
 
+    def on_validation_epoch_start(self) -> None:
+        self._val_finite = True
+
     def validation_step(self, batch, batch_idx: int) -> None:
         err = self.multistep_error(*batch)
-        if not torch.isfinite(err):  # exploding predictions: stop at once, say when
-            raise TrainingDiverged(
-                f"non-finite validation multi-step error at epoch {self.current_epoch} "
-                "(predictions exploded)")
+        if not torch.isfinite(err):  # exploding long rollouts: logged as inf, counted per epoch
+            self._val_finite = False
+            err = torch.full_like(err, float("inf"))
         self.log("val_multistep_rel_err", err, prog_bar=True, batch_size=batch[0].shape[0])
+
+    def on_validation_epoch_end(self) -> None:
+        """Fail after ``diverge_patience`` epochs in a row whose validation rollouts overflow
+        (an early model's long rollouts can, while its training loss is fine; 1: at once)."""
+        self._exploded = [] if self._val_finite else [*self._exploded, self.current_epoch]
+        if len(self._exploded) >= self.diverge_patience:
+            first, last = self._exploded[0], self._exploded[-1]
+            when = f"at epoch {last}" if first == last else f"in epochs {first}-{last}"
+            raise TrainingDiverged(f"non-finite validation multi-step error {when} "
+                                   "(predictions exploded; trainer.diverge_patience="
+                                   f"{self.diverge_patience})")
 
     def test_step(self, batch, batch_idx: int) -> None:
         self.log("test_multistep_rel_err_f32", self.multistep_error(*batch),
