@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from scipy.linalg import expm
 
@@ -14,7 +14,7 @@ from ssprog.data.datamodule import windows
 from ssprog.data.trajectories import Standardizer, TrajectoryData, split_trajectories
 from ssprog.models.dmdc import DMDc
 from ssprog.models.koopman import KoopmanModel, mixed_features
-from ssprog.programming.steady_state import SteadyStateMap
+from ssprog.programming.steady_state import NotConverged, SteadyStateMap
 from ssprog.simulate import rk4
 from ssprog.systems.base import System
 from ssprog.systems.iffl import IFFL
@@ -150,7 +150,10 @@ def test_steady_state_satisfies_the_fixed_point_equation(form, seed, u):
     model = _random_model(seed, form)
     ss = SteadyStateMap(model)
     u_t = torch.tensor(u, dtype=torch.float64)
-    psi = ss.lifted(u_t)
+    try:
+        psi = ss.lifted(u_t)
+    except NotConverged:  # an implicit map that is not a contraction here (rare for these
+        assume(False)     # random models; Unsatisfiable if all are): non-convergence has its tests
     v = model.u_scaler.transform(u_t)
     rhs = psi @ model.Kx.T + _mixed_at(model, psi, v) + model.lift_u(v) @ model.Ku.T
     assert torch.isfinite(psi).all()
