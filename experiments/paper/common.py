@@ -24,7 +24,7 @@ from matplotlib.figure import Figure  # noqa: E402
 from omegaconf import DictConfig  # noqa: E402
 
 from ssprog.cli import CONF_DIR  # noqa: E402  (registers the config schemas)
-from ssprog.config.validate import build_objective  # noqa: E402
+from ssprog.config.validate import build_objective, validate  # noqa: E402
 from ssprog.models.koopman import KoopmanModel  # noqa: E402
 from ssprog.models.serialize import load_model  # noqa: E402
 from ssprog.pipeline import run_job  # noqa: E402
@@ -33,7 +33,12 @@ from ssprog.programming.solve import solve_program  # noqa: E402
 from ssprog.programming.steady_state import SteadyStateMap  # noqa: E402
 from ssprog.simulate import rk4  # noqa: E402
 from ssprog.systems.base import System  # noqa: E402
-from ssprog.tracking import ensure_experiment, resolve_tracking_uri, tracked_run  # noqa: E402
+from ssprog.tracking import (  # noqa: E402
+    ensure_experiment,
+    job_params,
+    resolve_tracking_uri,
+    tracked_run,
+)
 from ssprog.verification import steady_state_or_raise, true_optimum  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
@@ -66,8 +71,14 @@ def compose_job(overrides: list[str]) -> DictConfig:
         return compose(config_name="config", overrides=list(overrides))
 
 
-def latest_run(uri: str, run_name: str) -> mlflow.entities.Run | None:
-    """The newest FINISHED run called ``run_name`` in the paper experiment, if any."""
+FREE_KEYS = ("tracking.", "torch_threads", "trainer.enable_progress_bar")  # may differ on reuse
+
+
+def latest_run(uri: str, run_name: str, params: dict[str, str] | None = None
+               ) -> mlflow.entities.Run | None:
+    """The newest FINISHED run called ``run_name`` in the paper experiment, if any; with
+    ``params`` (`ssprog.tracking.job_params`), the newest whose params all match, apart from
+    `FREE_KEYS` (a run trained with other settings is named and skipped)."""
     client = mlflow.MlflowClient(uri)
     exp = client.get_experiment_by_name(EXPERIMENT)
     if exp is None:
@@ -75,8 +86,16 @@ def latest_run(uri: str, run_name: str) -> mlflow.entities.Run | None:
     runs = client.search_runs([exp.experiment_id],
                               f"attributes.run_name = '{run_name}' and "
                               "attributes.status = 'FINISHED'",
-                              order_by=["attributes.start_time DESC"], max_results=1)
-    return runs[0] if runs else None
+                              order_by=["attributes.start_time DESC"], max_results=50)
+    for run in runs:
+        diff = sorted(k for k, v in (params or {}).items()
+                      if not k.startswith(FREE_KEYS) and run.data.params.get(k) != v)
+        if not diff:
+            return run
+        k = diff[0]
+        print(f"not reusing run {run.info.run_id} ({run_name}): {k} was "
+              f"{run.data.params.get(k)}, now {params[k]} ({len(diff)} settings differ)")
+    return None
 
 
 def get_or_train(uri: str, run_name: str, overrides: list[str], retrain: bool = False,
@@ -92,7 +111,8 @@ def get_or_train(uri: str, run_name: str, overrides: list[str], retrain: bool = 
         if run.info.status != "FINISHED":
             raise SystemExit(f"--reuse-run {reuse_run}: run is {run.info.status}, not FINISHED")
     else:
-        run = None if retrain else latest_run(uri, run_name)
+        validate(cfg)  # fills the sizes left as ??? so that the params compare as logged
+        run = None if retrain else latest_run(uri, run_name, job_params(cfg))
     if run is None:
         run_job(cfg)
         run = latest_run(uri, run_name)

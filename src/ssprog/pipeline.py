@@ -30,7 +30,7 @@ from ssprog.programming.steady_state import SteadyStateMap
 from ssprog.simulate import rk4
 from ssprog.tracking import (
     ensure_experiment,
-    flatten,
+    job_params,
     resolve_tracking_uri,
     tracked_run,
 )
@@ -78,8 +78,7 @@ def run_job(cfg: DictConfig, tags: Mapping[str, str] | None = None,
     exp_id = ensure_experiment(uri, cfg.tracking.experiment_name,
                                cfg.tracking.artifact_location)
     mlflow.set_tracking_uri(uri)
-    container = OmegaConf.to_container(cfg, resolve=True)
-    params = {k: str(val)[:6000] for k, val in flatten(container).items() if k != "resume"}
+    params = job_params(cfg)
     with tempfile.TemporaryDirectory(prefix="ssprog-") as tmp:
         out = Path(tmp)
         point = _resume_point(cfg, uri, params, out) if cfg.get("resume") else None

@@ -113,6 +113,15 @@ def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
+def job_params(cfg: Any) -> dict[str, str]:
+    """The params a job logs: its resolved config flattened to "a.b.c" keys (without
+    ``resume``), values as strings cut to MLflow's 6000 characters."""
+    from omegaconf import OmegaConf
+
+    container = OmegaConf.to_container(cfg, resolve=True)
+    return {k: str(val)[:6000] for k, val in flatten(container).items() if k != "resume"}
+
+
 @contextlib.contextmanager
 def _sigterm_as_interrupt() -> Iterator[None]:
     if threading.current_thread() is not threading.main_thread():
