@@ -110,9 +110,11 @@ def get_or_train(uri: str, run_name: str, overrides: list[str], retrain: bool = 
         run = mlflow.MlflowClient(uri).get_run(reuse_run)
         if run.info.status != "FINISHED":
             raise SystemExit(f"--reuse-run {reuse_run}: run is {run.info.status}, not FINISHED")
-    else:
-        validate(cfg)  # fills the sizes left as ??? so that the params compare as logged
-        run = None if retrain else latest_run(uri, run_name, job_params(cfg))
+    elif retrain:
+        run = None
+    else:  # validate fills the sizes left as ??? so that the params compare as logged
+        validate(cfg)
+        run = latest_run(uri, run_name, job_params(cfg))
     if run is None:
         run_job(cfg)
         run = latest_run(uri, run_name)

@@ -13,6 +13,7 @@ from typing import Any
 import mlflow
 from filelock import FileLock
 from mlflow.tracking import MlflowClient
+from omegaconf import OmegaConf
 
 
 class Terminated(KeyboardInterrupt):
@@ -116,8 +117,6 @@ def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
 def job_params(cfg: Any) -> dict[str, str]:
     """The params a job logs: its resolved config flattened to "a.b.c" keys (without
     ``resume``), values as strings cut to MLflow's 6000 characters."""
-    from omegaconf import OmegaConf
-
     container = OmegaConf.to_container(cfg, resolve=True)
     return {k: str(val)[:6000] for k, val in flatten(container).items() if k != "resume"}
 

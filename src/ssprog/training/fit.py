@@ -89,7 +89,7 @@ def fit_deepdmd(net: DeepKoopman, datamodule: TrajectoryDataModule, optimizer: C
         lit.load_state_dict(state)
     net.cpu()
     score = ckpt.best_model_score
-    if score is None or not torch.isfinite(score):
+    if score is not None and not torch.isfinite(score):  # validated, never finite
         raise TrainingDiverged(f"no epoch of {trainer.current_epoch} had a finite validation "
                                "multi-step error (predictions exploded in every one)")
     return {"best_val_multistep_rel_err": float(score) if score is not None else float("nan"),
