@@ -3,18 +3,20 @@ with the joblib launcher (``hydra/launcher=parallel``: 2 worker processes, 1 tor
 each), timed in one run from a scratch directory; each sweep must end with 16 FINISHED
 children under its one parent run.
 
-    python benchmarks/sweep_joblib.py [--jobs 16] [--job default|tiny] [--rounds 1]
+    python benchmarks/sweep_joblib.py [--jobs 16] [--job default|short|tiny] [--rounds 1]
                                       [--workdir DIR] [--out result.json] [OVERRIDE ...]
 
-``--job default`` (the default) sweeps the default IFFL job (100 trajectories, deepDMD, x3
-program, true-ODE verification, figures) cut to 10 epochs: each job is ~15 s of real work, like
-a user's sweep. ``--job tiny`` sweeps the seconds-long smoke job (``experiment=tiny``), where
-the fixed costs (start-up, imports in every worker, the report) weigh most.
+``--job default`` (the default) sweeps the default IFFL job as a user runs it over ``seed``
+(100 trajectories, deepDMD for up to 80 epochs, x3 program, true-ODE verification, figures;
+~40 s each; the MLflow pyfunc copy of the model is not logged). ``--job short`` cuts it to 10
+epochs (~9 s of real work per job), and ``--job tiny`` sweeps the seconds-long smoke job
+(``experiment=tiny``): the shorter the jobs, the more the fixed costs weigh (start-up, the
+stack's imports in every worker, the report).
 
 ``--rounds 2`` times the pair twice in the order basic, joblib, joblib, basic (each sweep in a
 store of its own, created before it is timed): the speedup is then the ratio of the summed
 wall times, which cancels a machine whose speed drifts linearly during the run (on a shared
-host the same basic sweep has taken 148-247 s).
+host the same basic sweep of ``--job short`` has taken 148-247 s).
 
 ``parallel_ceiling`` (before and after the sweeps) runs a CPU-bound kernel of the jobs' own
 work once alone and twice at once: 2 x alone / both is the most two workers can gain on this
@@ -60,7 +62,8 @@ def parallel_ceiling(reps: int = 3) -> dict:
             "ceiling": round(2 * alone / both, 3)}
 
 
-JOBS = {"default": ["tracking.log_model=false", "trainer.max_epochs=10"],
+JOBS = {"default": ["tracking.log_model=false"],
+        "short": ["tracking.log_model=false", "trainer.max_epochs=10"],
         "tiny": ["experiment=tiny", "tracking.log_model=false"]}
 LAUNCHER_CLASS = {"basic": "BasicLauncher", "parallel": "JoblibLauncher"}  # parent's tag
 
