@@ -10,11 +10,18 @@ import pytest
 import torch
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
+from hypothesis import settings
 
 from ssprog.cli import CONF_DIR
 
 torch.set_num_threads(1)
 os.environ.setdefault("MLFLOW_ENABLE_ASYNC_LOGGING", "false")
+
+# Property tests draw the same examples on every machine (CI reruns on a fresh clone must not
+# depend on luck); HYPOTHESIS_PROFILE=explore draws new ones, as a developer's search for bugs.
+settings.register_profile("deterministic", derandomize=True, database=None)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "deterministic"))
 
 
 def compose_config(overrides: list[str] | None = None):

@@ -64,14 +64,16 @@ def test_rk4_is_fourth_order_on_a_linear_system(seed, dt):
 @given(seed=seeds, dt=st.floats(0.1, 0.4))
 def test_rk4_is_fourth_order_on_the_iffl(seed, dt):
     """The paper's nonlinear system (8 random states and inputs per example), against an
-    8x finer RK4 solution."""
+    8x finer RK4 solution. The order is that of the worst error over the batch, at 8 and 16
+    substeps: a single trajectory whose h^4 error constant happens to be tiny shows its h^5
+    term instead, and 4 substeps are not yet asymptotic (seen: 4.54 for one trajectory of
+    eight; batch orders 3.54-4.16 at 4 / 8 substeps, 3.83-4.07 at 8 / 16, over 800 cases)."""
     rng = np.random.default_rng(seed)
     system = IFFL(input_low=[0, 0], input_high=[10, 10], dt=dt)
     x0, u = rng.uniform(0, 10, (8, 5)), rng.uniform(0, 10, (8, 2))
-    ref = rk4(system, x0, u, 5, substeps=64)[:, -1]
-    e1, e2 = (np.abs(rk4(system, x0, u, 5, substeps=k)[:, -1] - ref).max(-1) for k in (4, 8))
-    orders = np.log2(e1 / e2)
-    assert np.all((orders > 3.6) & (orders < 4.4)), (e1, e2)
+    ref = rk4(system, x0, u, 5, substeps=128)[:, -1]
+    e1, e2 = (np.abs(rk4(system, x0, u, 5, substeps=k)[:, -1] - ref).max() for k in (8, 16))
+    assert 3.6 < _order(e1, e2) < 4.4, (e1, e2)
 
 
 # ---- DMDc is exact on linear systems -----------------------------------------------------------
