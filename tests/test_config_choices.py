@@ -39,3 +39,21 @@ def test_choice_composes_validates_and_instantiates(group, choice, tmp_path):
             instantiate(cfg.scheduler)(optimizer=opt)
     if cfg.get("search") is not None:
         assert OmegaConf.select(cfg, "search.n_trials") >= 1
+
+
+@pytest.mark.parametrize("model", [p.stem for p in sorted((CONF_DIR / "model").glob("*.yaml"))])
+def test_the_smoke_preset_combines_with_every_model(model):
+    """``experiment=tiny`` sets its small net as a model choice, so another model replaces
+    it instead of failing on keys that model does not have (e.g. dmdc has no n_lift_x)."""
+    cfg = compose_config(["experiment=tiny", f"model={model}"])
+    validate(cfg)
+    assert cfg.dataset.generator.n_trajectories == 12  # the preset's small data stays
+    assert cfg.model._target_ == compose_config([f"model={model}"]).model._target_
+
+
+def test_the_smoke_preset_combines_with_measured_data(tmp_path):
+    cfg = compose_config(["experiment=tiny", "dataset=csv",
+                          f"dataset.generator.path={tmp_path}/no.csv"])
+    assert cfg.trainer.max_epochs == compose_config(["experiment=tiny"]).trainer.max_epochs
+    with pytest.raises(ConfigError, match="dataset.generator.path"):  # the file is checked
+        validate(cfg)

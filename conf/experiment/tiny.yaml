@@ -1,20 +1,12 @@
 # @package _global_
 # Seconds-long smoke job: small data, small net, few epochs, coarse verification grid.
+# The data and net are group choices (dataset=step_inputs_tiny, model=deepdmd_tiny), so
+# `experiment=tiny model=dmdc` or `experiment=tiny dataset=csv ...` replace them.
 defaults:
   - override /trainer: tiny
+  - override /dataset: step_inputs_tiny
+  - override /model: deepdmd_tiny
 
-dataset:
-  generator:
-    n_trajectories: 12
-    n_steps: 30
-  n_val: 2
-  n_test: 4
-model:
-  n_lift_x: 4
-  n_lift_u: 2
-  width: 16
-  depth: 1
-  horizon: 5
 optimizer:
   lr: 3e-3  # a gentler step for a 3-epoch run from the near-identity Kx initialisation
 program:
