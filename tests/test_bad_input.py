@@ -79,6 +79,8 @@ CASES = [
      "dataset.generator.on_class: system 'iffl' has no conservation laws, so no class to draw on"),
     (["model.conserve=true"], "model.conserve: system 'iffl' has no conservation laws to keep"),
     (["model.rest_weight=-1"], "model.rest_weight: >= 0"),
+    (["tracking.checkpoint_every_n_epochs=-1"],
+     "tracking.checkpoint_every_n_epochs: must be >= 0 (0: only at the end), got -1"),
 ]
 
 

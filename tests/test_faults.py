@@ -289,3 +289,46 @@ def test_ctrl_c_then_resume_continues_the_same_run(tiny, store, monkeypatch):
     assert "error" not in run.data.tags  # FINISHED now; the interruption is history
     assert run.data.tags["previous_error"].startswith("interrupted")
     assert {"config.yaml", "config_resume.yaml", "programming.json"} <= artifacts(store, rid)
+
+
+KILL_AT_EPOCH = """
+import os, signal, sys
+sys.path.insert(0, {tests!r})
+from conftest import compose_config
+from ssprog.pipeline import run_job
+from ssprog.training.lit_module import KoopmanLitModule
+
+def hook(self):
+    if self.current_epoch >= 3:
+        os.kill(os.getpid(), signal.SIGKILL)  # no handler runs, nothing is cleaned up
+
+KoopmanLitModule.on_train_epoch_start = hook
+run_job(compose_config({overrides!r}))
+"""
+
+
+def test_sigkill_leaves_a_checkpoint_to_resume_from(tiny, store, tmp_path):
+    """A process killed outright (SIGKILL, the OOM killer) cannot log anything at the end;
+    the last checkpoint was copied into the run after every epoch, so it resumes."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    overrides = [*tiny, *FAST, "trainer.max_epochs=6"]
+    script = KILL_AT_EPOCH.format(tests=str(Path(__file__).parent), overrides=overrides)
+    proc = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr[-2000:]
+    run = only_run(store)
+    rid = run.info.run_id
+    assert run.info.status == "RUNNING"  # nobody was left to mark it
+    assert "checkpoints/last.ckpt" in artifacts(store, rid)
+    assert len(history(store, rid, "val_multistep_rel_err")) == 3  # epochs 0-2 ran
+
+    run_job(compose_config([*overrides, f"resume={rid}"]))
+    run = only_run(store)
+    assert run.info.run_id == rid and run.info.status == "FINISHED"
+    # killed at the start of epoch 3: the checkpoint of epoch 2 was handed over then
+    assert run.data.tags["resumed_from"] == "checkpoints/last.ckpt (epoch 2)"
+    assert len(history(store, rid, "val_multistep_rel_err")) == 6
+    assert run.data.metrics["epochs"] == 6 and np.isfinite(run.data.metrics["regret"])

@@ -11,3 +11,6 @@ run_name: null
 # a sweep (ssprog.sweeps) nests its jobs under its parent run through this variable
 parent_run_id: ${oc.env:SSPROG_PARENT_RUN_ID,null}
 log_model: true
+# copy the last checkpoint into the run every N epochs, so that even a SIGKILL or an
+# out-of-memory kill leaves one to resume from (0: only when training ends)
+checkpoint_every_n_epochs: 1

@@ -257,6 +257,7 @@ class TrackingConfig:
     run_name: str | None = None
     parent_run_id: str | None = None  # nest the run under this one (tag mlflow.parentRunId)
     log_model: bool = True
+    checkpoint_every_n_epochs: int = 1  # copy last.ckpt to the run this often (0: at the end)
 
 
 @dataclass

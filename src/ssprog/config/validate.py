@@ -89,6 +89,8 @@ def validate(cfg: DictConfig) -> Validated:
     check_schema(cfg)
     system = _build(cfg.system, "system")
     _require(isinstance(system, System), "system._target_", "is not an ssprog System")
+    _require(cfg.tracking.checkpoint_every_n_epochs >= 0, "tracking.checkpoint_every_n_epochs",
+             f"must be >= 0 (0: only at the end), got {cfg.tracking.checkpoint_every_n_epochs}")
     d = cfg.dataset
     gen = d.generator
     if "path" in gen:  # measured data: the file is read and checked before any work

@@ -30,6 +30,27 @@ class _SeenException(L.Callback):
         self.exception = exception
 
 
+class CheckpointUpload(L.Callback):
+    """Hands the last checkpoint to ``upload`` (e.g. a copy into the run's artifacts) every
+    ``every`` epochs, so that a process killed outright (SIGKILL, out of memory) leaves a
+    checkpoint to resume from. Lightning runs checkpoint callbacks after all others, so the
+    file written at the end of epoch k is handed over at the start of epoch k + 1."""
+
+    def __init__(self, last: ModelCheckpoint, upload: Callable[[Path], None],
+                 every: int = 1) -> None:
+        self.last, self.upload, self.every = last, upload, max(int(every), 1)
+        self._sent: int | None = None  # mtime of the file last handed over
+
+    def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        path = Path(self.last.best_model_path) if self.last.best_model_path else None
+        if trainer.current_epoch % self.every or path is None or not path.is_file():
+            return
+        mtime = path.stat().st_mtime_ns
+        if mtime != self._sent:
+            self.upload(path)
+            self._sent = mtime
+
+
 def _fit_reraising_interrupts(trainer: L.Trainer, seen: _SeenException, lit: L.LightningModule,
                               datamodule: Any, resume_from: Path | None) -> None:
     """``trainer.fit`` (checkpoints loaded weights-only), except that an interruption comes
@@ -54,9 +75,13 @@ def _fit_reraising_interrupts(trainer: L.Trainer, seen: _SeenException, lit: L.L
 def fit_deepdmd(net: DeepKoopman, datamodule: TrajectoryDataModule, optimizer: Callable,
                 scheduler: Callable | None, trainer_cfg: Mapping[str, Any], ckpt_dir: Path,
                 logger: Any = None, resume_from: Path | None = None,
-                extra_callbacks: Sequence[L.Callback] = ()) -> dict[str, Any]:
+                extra_callbacks: Sequence[L.Callback] = (),
+                upload_checkpoint: Callable[[Path], None] | None = None,
+                upload_every: int = 1) -> dict[str, Any]:
     """Train ``net`` in place; load the best-validation weights at the end.
-    ``extra_callbacks`` (e.g. Optuna pruning) are added to the Trainer's.
+    ``extra_callbacks`` (e.g. Optuna pruning) are added to the Trainer's;
+    ``upload_checkpoint`` receives the last checkpoint every ``upload_every`` epochs
+    (`CheckpointUpload`).
 
     Returns facts about the fit: best score, epochs run, checkpoint paths, stop reason.
     """
@@ -70,6 +95,8 @@ def fit_deepdmd(net: DeepKoopman, datamodule: TrajectoryDataModule, optimizer: C
     last = ModelCheckpoint(dirpath=ckpt_dir, filename="last", monitor=None, save_top_k=1)
     seen = _SeenException()
     callbacks: list = [ckpt, last, seen, *extra_callbacks]
+    if upload_checkpoint is not None:
+        callbacks.append(CheckpointUpload(last, upload_checkpoint, upload_every))
     patience = trainer_cfg.get("early_stopping_patience")
     if patience:
         callbacks.append(EarlyStopping(monitor=MONITOR, mode="min", patience=patience,
