@@ -6,6 +6,9 @@ from __future__ import annotations
 import os
 import re
 import signal
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -32,6 +35,21 @@ def at_epoch_start(monkeypatch, epoch: int, action) -> None:
         if self.current_epoch >= epoch:
             action(self)
     monkeypatch.setattr(KoopmanLitModule, "on_train_epoch_start", hook)
+
+
+def poison_validation_rollouts(monkeypatch, poisoned, calls: list | None = None) -> None:
+    """Make the validation rollouts (run without grad) of a net overflow to inf wherever
+    ``poisoned(net)`` holds; each poisoned call is counted in ``calls``."""
+    original = DeepKoopman.rollout
+
+    def rollout(self, z0, v):
+        out = original(self, z0, v)
+        if not torch.is_grad_enabled() and poisoned(self):
+            if calls is not None:
+                calls.append(1)
+            out = out * float("inf")
+        return out
+    monkeypatch.setattr(DeepKoopman, "rollout", rollout)
 
 
 def assert_no_result(run, store) -> None:
@@ -76,15 +94,8 @@ def test_divergence_after_an_epoch_keeps_what_was_logged(tiny, store, monkeypatc
             return terms
         monkeypatch.setattr(DeepKoopman, "loss", loss)
     else:
-        original = DeepKoopman.rollout
-
-        def rollout(self, z0, v):
-            out = original(self, z0, v)
-            if getattr(self, "_poisoned", False) and not torch.is_grad_enabled():  # validation
-                poisoned_calls.append(1)
-                out = out * float("inf")
-            return out
-        monkeypatch.setattr(DeepKoopman, "rollout", rollout)
+        poison_validation_rollouts(monkeypatch, lambda net: getattr(net, "_poisoned", False),
+                                   poisoned_calls)
 
     with pytest.raises(TrainingDiverged, match=message):
         run_job(compose_config([*tiny, *FAST, f"trainer.diverge_patience={patience}",
@@ -106,13 +117,7 @@ def test_overflowing_rollouts_in_one_epoch_do_not_fail_the_run(tiny, store, monk
     inf and training goes on; the best checkpoint is a later, finite epoch."""
     at_epoch_start(monkeypatch, 0, lambda lit: setattr(lit.net, "_poisoned",
                                                        lit.current_epoch == 0))
-    original = DeepKoopman.rollout
-
-    def rollout(self, z0, v):
-        out = original(self, z0, v)
-        return out * float("inf") if getattr(self, "_poisoned", False) and \
-            not torch.is_grad_enabled() else out
-    monkeypatch.setattr(DeepKoopman, "rollout", rollout)
+    poison_validation_rollouts(monkeypatch, lambda net: getattr(net, "_poisoned", False))
     run_job(compose_config([*tiny, *FAST]))
     run = only_run(store)
     vals = [v for _, v in history(store, run.info.run_id, "val_multistep_rel_err")]
@@ -122,9 +127,7 @@ def test_overflowing_rollouts_in_one_epoch_do_not_fail_the_run(tiny, store, monk
 
 def test_rollouts_that_overflow_in_every_epoch_fail_the_run(tiny, store, monkeypatch):
     """Fewer epochs than trainer.diverge_patience, all overflowing: FAILED, no model used."""
-    original = DeepKoopman.rollout
-    monkeypatch.setattr(DeepKoopman, "rollout", lambda self, z0, v: original(self, z0, v) * (
-        float("inf") if not torch.is_grad_enabled() else 1.0))
+    poison_validation_rollouts(monkeypatch, lambda net: True)
     with pytest.raises(TrainingDiverged, match="no epoch of 2 had a finite validation"):
         run_job(compose_config([*tiny, *FAST, "trainer.max_epochs=2"]))
     run = only_run(store)
@@ -310,10 +313,6 @@ run_job(compose_config({overrides!r}))
 def test_sigkill_leaves_a_checkpoint_to_resume_from(tiny, store, tmp_path):
     """A process killed outright (SIGKILL, the OOM killer) cannot log anything at the end;
     the last checkpoint was copied into the run after every epoch, so it resumes."""
-    import subprocess
-    import sys
-    from pathlib import Path
-
     overrides = [*tiny, *FAST, "trainer.max_epochs=6"]
     script = KILL_AT_EPOCH.format(tests=str(Path(__file__).parent), overrides=overrides)
     proc = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True,

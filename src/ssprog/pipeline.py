@@ -153,13 +153,13 @@ def _run_stages(cfg: DictConfig, v: Validated, uri: str, run_id: str, out: Path,
                               run_id=run_id)
         optimizer = instantiate(cfg.optimizer)
         scheduler = instantiate(cfg.scheduler) if cfg.scheduler is not None else None
-        every = cfg.tracking.checkpoint_every_n_epochs
+        every = cfg.tracking.checkpoint_every_n_epochs  # 0: only in the finally below
+        upload = (lambda p: mlflow.log_artifact(str(p), "checkpoints")) if every else None
         try:
             fit_info = fit_deepdmd(
                 estimator, dm, optimizer, scheduler, cfg.trainer, ckpt_dir=out / "checkpoints",
                 logger=logger, resume_from=resume_from, extra_callbacks=callbacks,
-                upload_checkpoint=(lambda p: mlflow.log_artifact(str(p), "checkpoints"))
-                if every else None, upload_every=every or 1)
+                upload_checkpoint=upload, upload_every=max(every, 1))
         finally:  # also when interrupted or diverged: the last checkpoint is kept
             if (out / "checkpoints").is_dir():
                 mlflow.log_artifacts(str(out / "checkpoints"), artifact_path="checkpoints")

@@ -39,16 +39,11 @@ class CheckpointUpload(L.Callback):
     def __init__(self, last: ModelCheckpoint, upload: Callable[[Path], None],
                  every: int = 1) -> None:
         self.last, self.upload, self.every = last, upload, max(int(every), 1)
-        self._sent: int | None = None  # mtime of the file last handed over
 
     def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         path = Path(self.last.best_model_path) if self.last.best_model_path else None
-        if trainer.current_epoch % self.every or path is None or not path.is_file():
-            return
-        mtime = path.stat().st_mtime_ns
-        if mtime != self._sent:
+        if trainer.current_epoch % self.every == 0 and path is not None and path.is_file():
             self.upload(path)
-            self._sent = mtime
 
 
 def _fit_reraising_interrupts(trainer: L.Trainer, seen: _SeenException, lit: L.LightningModule,
