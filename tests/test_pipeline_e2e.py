@@ -12,7 +12,7 @@ from conftest import compose_config
 from ssprog.pipeline import run_job
 
 FIGURES = {"prediction_vs_truth.png", "target_under_u_star.png", "steady_state_landscape.png",
-           "eigenvalues.png", "training_curves.png"}
+           "eigenvalues.png", "training_curves.png", "error_by_input.png"}
 PROGRAMMING_KEYS = {"target", "u_star", "predicted_steady_state", "true_steady_state_at_u_star",
                     "true_optimum_u", "true_optimum_value", "regret"}
 
@@ -33,7 +33,7 @@ def test_tiny_run_logs_everything(tiny, store, tmp_path):
     assert run.info.status == "FINISHED"
     m, p = run.data.metrics, run.data.params
     for key in ("test_multistep_rel_err", "regret", "Kx_spectral_radius", "train_loss",
-                "val_multistep_rel_err"):
+                "val_multistep_rel_err", "test_frac_outside_input_hull"):
         assert key in m, key
     assert p["model.width"] == "16" and p["system.params.Kd4"] == "5.0"
     assert abs(m["test_multistep_rel_err"] - err) < 1e-12

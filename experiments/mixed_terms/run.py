@@ -49,6 +49,9 @@ def one_job(form: str, seed: int, args, parent: Parent) -> dict:
     row.update(run_id=child.info.run_id, train_s=m.get("time_fit_s"), epochs=m.get("epochs"),
                test_err=m.get("test_multistep_rel_err"),
                test_err_max=m.get("test_multistep_rel_err_max"),
+               test_err_inside_hull=m.get("test_multistep_rel_err_inside_hull"),
+               test_err_outside_hull=m.get("test_multistep_rel_err_outside_hull"),
+               frac_outside_hull=m.get("test_frac_outside_input_hull"),
                regret_x3=m.get("regret"), rho_at_u_star=m.get("spectral_radius_at_u_star"),
                relift_gap=m.get("relift_gap"), program_s=m.get("time_program_s"))
     if row["status"] == "ok":
@@ -141,7 +144,8 @@ def main() -> None:
         with mlflow.start_run(run_id=parent.run_id):  # the table goes into the parent
             table = pd.DataFrame(rows)
             table.to_csv(args.out / "mixed_terms.csv", index=False)
-            cols = ["form", "seed", "test_err", "test_err_max", "regret_x3", "regret_x0",
+            cols = ["form", "seed", "test_err", "test_err_max", "test_err_inside_hull",
+                    "test_err_outside_hull", "frac_outside_hull", "regret_x3", "regret_x0",
                     "regret_x4", "train_s", "epochs", "load_avg_1min", "rho_at_u_star",
                     "relift_gap", "status"]
             md = table[[c for c in cols if c in table]].to_markdown(index=False, floatfmt=".4g")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial import ConvexHull, QhullError
 
 from ssprog.data.trajectories import TrajectoryData
 from ssprog.models.koopman import KoopmanModel
@@ -37,3 +38,37 @@ def multistep_report(model: KoopmanModel, data: TrajectoryData, train_std: np.nd
         metrics[f"{prefix}_multistep_nrmse_{name}"] = float(
             np.sqrt(np.mean(diff[..., i] ** 2)) / train_std[i])
     return metrics, pred
+
+
+def outside_input_hull(train_U: np.ndarray, U: np.ndarray, tol: float = 1e-9) -> np.ndarray:
+    """Per trajectory of ``U`` (N, T, m): does any of its inputs lie outside the convex hull of
+    all training inputs ``train_U`` (N', T', m)? (An interval for one input; inputs that span
+    less than the full space, e.g. one held at a constant, are checked on the others.)"""
+    pts = np.unique(train_U.reshape(-1, train_U.shape[-1]), axis=0)
+    q = U.reshape(-1, U.shape[-1])
+    varied = np.ptp(pts, axis=0) > 0
+    out = np.any((q[:, ~varied] != pts[0, ~varied]), axis=1)  # a fixed input moved
+    pts, q = pts[:, varied], q[:, varied]
+    if pts.shape[1] == 1:
+        out |= (q[:, 0] < pts[:, 0].min() - tol) | (q[:, 0] > pts[:, 0].max() + tol)
+    elif pts.shape[1] > 1:
+        try:
+            eq = ConvexHull(pts).equations  # inside: normal @ q + offset <= 0 for every facet
+        except QhullError:  # too few or degenerate training inputs: no hull to test against
+            return np.zeros(len(U), bool)
+        scale = np.abs(pts).max()
+        out |= np.any(q @ eq[:, :-1].T + eq[:, -1] > tol * max(scale, 1.0), axis=1)
+    return out.reshape(U.shape[:-1]).any(axis=1)
+
+
+def coverage_report(train_U: np.ndarray, U: np.ndarray, errors: np.ndarray,
+                    prefix: str = "test") -> tuple[dict[str, float], np.ndarray]:
+    """How much of the multi-step error comes from extrapolation in the input: the share of
+    trajectories with inputs outside the training inputs' hull, and the mean error inside
+    and outside it (only where there are such trajectories). Returns metrics and the flags."""
+    out = outside_input_hull(train_U, U)
+    metrics = {f"{prefix}_frac_outside_input_hull": float(out.mean())}
+    for flag, name in ((False, "inside"), (True, "outside")):
+        if np.any(out == flag):
+            metrics[f"{prefix}_multistep_rel_err_{name}_hull"] = float(errors[out == flag].mean())
+    return metrics, out

@@ -22,7 +22,7 @@ from ssprog import plotting, resume
 from ssprog.config.validate import Validated, validate
 from ssprog.data.datamodule import TrajectoryDataModule
 from ssprog.data.trajectories import Standardizer, split_trajectories
-from ssprog.evaluation import multistep_report, relative_errors
+from ssprog.evaluation import coverage_report, multistep_report, relative_errors
 from ssprog.models.serialize import save_model
 from ssprog.programming.conservation import ClassSteadyStateMap
 from ssprog.programming.solve import solve_program
@@ -193,6 +193,11 @@ def _run_stages(cfg: DictConfig, v: Validated, uri: str, run_id: str, out: Path,
             f"{label}-error test trajectory {k}: relative error {errs[k]:.2%} "
             f"(mean over test: {errs.mean():.2%})"),
             "prediction_vs_truth.png" if label == "median" else "prediction_worst.png", out)
+    coverage, outside = coverage_report(train.U, test.U, errs)
+    mlflow.log_metrics(coverage)
+    _log_fig(plotting.error_by_input_figure(test.U.mean(1), errs, outside, train.U.mean(1),
+                                            val.U.mean(1), system.input_names),
+             "error_by_input.png", out)
     _log_fig(plotting.eigenvalue_figure(model.eigenvalues()), "eigenvalues.png", out)
 
     # 4. steady-state program

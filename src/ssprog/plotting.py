@@ -80,3 +80,37 @@ def training_curves_figure(history: dict[str, list[tuple[int, float]]]) -> Figur
     ax.set(xlabel="step", title="training curves")
     ax.legend(fontsize=7, frameon=False)
     return fig
+
+
+def error_by_input_figure(u_test: np.ndarray, errors: np.ndarray, outside: np.ndarray,
+                          u_train: np.ndarray, u_val: np.ndarray,
+                          input_names: Sequence[str]) -> Figure:
+    """Each test trajectory's multi-step error at its (mean) input, over the first two inputs
+    (against the input for one), with the training and validation inputs: where the model is
+    asked to extrapolate. Test trajectories outside the training inputs' hull are ringed."""
+    fig, ax = plt.subplots(figsize=(6.2, 4.8), constrained_layout=True)
+    pct = 100 * errors
+    if u_test.shape[1] == 1:
+        ax.scatter(u_test[:, 0], pct, c="C3", s=24, label="test trajectory")
+        ax.scatter(u_test[outside, 0], pct[outside], s=90, facecolors="none",
+                   edgecolors="k", label="input outside training hull")
+        for k, (u, label) in enumerate(((u_train, "training inputs"), (u_val, "validation"))):
+            ax.plot(u[:, 0], np.zeros(len(u)), "|", color=("k", "0.55")[k], ms=14, label=label)
+        ax.set(xlabel=input_names[0], ylabel="99-step relative error (%)")
+    else:
+        sc = ax.scatter(u_test[:, 0], u_test[:, 1], c=pct, cmap="magma_r", s=60,
+                        edgecolors="0.3", linewidths=0.5, vmin=0, label="test trajectory")
+        ax.scatter(u_test[outside, 0], u_test[outside, 1], s=170, facecolors="none",
+                   edgecolors="k", linewidths=1.2, label="outside training hull")
+        ax.plot(u_train[:, 0], u_train[:, 1], "kx", ms=6, label="training inputs")
+        if len(u_val):
+            ax.plot(u_val[:, 0], u_val[:, 1], "+", color="0.45", ms=8, label="validation")
+        fig.colorbar(sc, ax=ax, label="test 99-step relative error (%)")
+        ax.set(xlabel=input_names[0], ylabel=input_names[1])
+    inside = errors[~outside].mean() if np.any(~outside) else np.nan
+    beyond = errors[outside].mean() if np.any(outside) else np.nan
+    ax.set_title(f"test error by input: mean {errors.mean():.2%}; inside hull {inside:.2%}, "
+                 f"outside {beyond:.2%} ({int(outside.sum())}/{len(errors)})", fontsize=9)
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=4,
+              frameon=False)
+    return fig
