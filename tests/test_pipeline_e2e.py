@@ -33,7 +33,8 @@ def test_tiny_run_logs_everything(tiny, store, tmp_path):
     assert run.info.status == "FINISHED"
     m, p = run.data.metrics, run.data.params
     for key in ("test_multistep_rel_err", "regret", "Kx_spectral_radius", "train_loss",
-                "val_multistep_rel_err", "test_frac_outside_input_hull"):
+                "val_multistep_rel_err", "test_frac_outside_input_hull",
+                "u_star_outside_training_hull"):
         assert key in m, key
     assert p["model.width"] == "16" and p["system.params.Kd4"] == "5.0"
     assert abs(m["test_multistep_rel_err"] - err) < 1e-12
@@ -48,6 +49,7 @@ def test_tiny_run_logs_everything(tiny, store, tmp_path):
         prog = json.load(fh)
     assert set(prog) >= PROGRAMMING_KEYS
     assert prog["status"] == "ok" and len(prog["u_star"]) == 2
+    assert prog["u_star_outside_training_hull"] in (0.0, 1.0)
     assert prog["regret"] >= -1e-6 and abs(prog["regret"] - m["regret"]) < 1e-12
     # the logged MLflow model loads back and predicts 99 steps from an initial state
     mlflow.set_tracking_uri(store)

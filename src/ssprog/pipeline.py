@@ -22,7 +22,12 @@ from ssprog import plotting, resume
 from ssprog.config.validate import Validated, validate
 from ssprog.data.datamodule import TrajectoryDataModule
 from ssprog.data.trajectories import Standardizer, split_trajectories
-from ssprog.evaluation import coverage_report, multistep_report, relative_errors
+from ssprog.evaluation import (
+    coverage_report,
+    multistep_report,
+    outside_input_hull,
+    relative_errors,
+)
 from ssprog.models.serialize import save_model
 from ssprog.programming.conservation import ClassSteadyStateMap
 from ssprog.programming.solve import solve_program
@@ -225,6 +230,8 @@ def _run_stages(cfg: DictConfig, v: Validated, uri: str, run_id: str, out: Path,
     for start in prog.starts:  # consistency check of every solution
         start["relift_gap"] = (ss_map.relift_gap(torch.as_tensor(start["u"]))
                                if start["u"] is not None and start["feasible"] else None)
+    solution["u_star_outside_training_hull"] = float(  # the program extrapolated in u
+        outside_input_hull(train.U, u_star[None, None])[0])
     mlflow.log_metrics(solution)
     result.update(u_star=u_star.tolist(), predicted_steady_state=prog.x_pred.tolist(),
                   predicted_objective=prog.j_pred, active_bounds=prog.active_bounds,
@@ -280,15 +287,16 @@ def _run_stages(cfg: DictConfig, v: Validated, uri: str, run_id: str, out: Path,
              "time_total_s": time.perf_counter() - t0}
     mlflow.log_metrics(final)
     mlflow.set_tags({"program_status": "ok", "u_star_at_vertex": str(prog.at_vertex)})
-    _figures_after_program(system, objective, model, ss_map, opt, u_star, u_rand, x0, vc, out)
+    _figures_after_program(system, objective, model, ss_map, opt, u_star, u_rand, x0, vc, out,
+                           train.U.mean(1))
     log.info("test error %.4f | u* %s | regret %.3g", metrics["test_multistep_rel_err"],
              np.round(u_star, 4).tolist(), regret)
     return float(metrics["test_multistep_rel_err"])
 
 
 def _figures_after_program(system, objective, model, ss_map, opt, u_star, u_rand, x0, vc,
-                           out: Path) -> None:
-    """Paper Fig. 2 and the steady-state landscapes."""
+                           out: Path, u_train: np.ndarray) -> None:
+    """Paper Fig. 2 and the steady-state landscapes (with the training inputs)."""
     n_fig = max(int(np.ceil(min(vc.max_time, 60.0) / system.dt)), 10)
     traj = rk4(system, np.broadcast_to(x0, (len(u_rand) + 1, system.n_states)),
                np.vstack([u_star, u_rand]), n_fig)
@@ -304,7 +312,7 @@ def _figures_after_program(system, objective, model, ss_map, opt, u_star, u_rand
         true_j = np.where(opt.grid_ok, objective.value(opt.grid_x), np.nan)
         pred_j = objective.value(ss_map.numpy(grid))
         _log_fig(plotting.landscape_figure(grid, true_j, pred_j, u_star, opt.u,
-                                           system.input_names, name),
+                                           system.input_names, name, u_train),
                  "steady_state_landscape.png", out)
 
 

@@ -38,8 +38,9 @@ def target_response_figure(t: np.ndarray, star: np.ndarray, others: np.ndarray,
 
 def landscape_figure(grid_u: np.ndarray, true_j: np.ndarray, pred_j: np.ndarray,
                      u_star: np.ndarray, u_opt: np.ndarray, input_names: Sequence[str],
-                     label: str) -> Figure:
-    """True and model-predicted steady-state objective over the first two inputs."""
+                     label: str, u_train: np.ndarray | None = None) -> Figure:
+    """True and model-predicted steady-state objective over the first two inputs (with the
+    training inputs ``u_train``, if given: where the model's landscape is extrapolated)."""
     n = int(round(np.sqrt(len(grid_u))))
     fig, axes = plt.subplots(1, 2, figsize=(10, 4.2), constrained_layout=True, sharey=True)
     finite = np.concatenate([true_j[np.isfinite(true_j)], pred_j[np.isfinite(pred_j)]])
@@ -48,6 +49,9 @@ def landscape_figure(grid_u: np.ndarray, true_j: np.ndarray, pred_j: np.ndarray,
                                 strict=True):
         cs = ax.contourf(grid_u[:, 0].reshape(n, n), grid_u[:, 1].reshape(n, n),
                          values.reshape(n, n), levels=levels, cmap="viridis")
+        if u_train is not None:
+            ax.plot(u_train[:, 0], u_train[:, 1], "x", color="0.85", ms=4, mew=0.8,
+                    label="training inputs")
         ax.plot(*u_opt[:2], "w*", ms=16, mec="k", label="true optimum")
         ax.plot(*u_star[:2], "rX", ms=11, mec="k", label="u* (model)")
         ax.set(xlabel=input_names[0], title=f"{label}: {name}")
