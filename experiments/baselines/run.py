@@ -49,7 +49,7 @@ COLUMNS = ["model", "test_err", "test_err_max", *(f"regret_{t}" for t in TARGETS
            "u_star_x3", "fit_s", "Kx_rho", "rho_at_u_star", "n_lift_x", "status"]
 
 
-def one_model(name: str, parent, args, optima: dict) -> dict:
+def one_model(name: str, parent, args) -> dict:
     """Fit, evaluate and program one model; its regrets for the other targets go to its run."""
     overrides = [*MODELS[name], f"seed={args.seed}", "torch_threads=1",
                  f"program.target={JOB_TARGET}", *args.overrides]
@@ -73,7 +73,7 @@ def one_model(name: str, parent, args, optima: dict) -> dict:
     cfg, model = compose_job(overrides), job_model(parent.uri, child.info.run_id)
     for target in TARGETS:
         try:
-            res = program_target(cfg, model, target, optima)
+            res = program_target(cfg, model, target)
         except Exception as err:
             row["status"] = f"ok; {target}: {type(err).__name__}: {err}"[:200]
             continue
@@ -126,8 +126,7 @@ def main() -> None:
     params = {"models": ",".join(args.models), "seed": args.seed,
               "deepdmd_max_time_s": args.deepdmd_max_time, "overrides": " ".join(args.overrides)}
     with parent_run(args.tracking_uri, args.experiment, "baselines", params) as parent:
-        optima: dict = {}
-        rows = [one_model(name, parent, args, optima) for name in args.models]
+        rows = [one_model(name, parent, args) for name in args.models]
         table = pd.DataFrame(rows)
         table.to_csv(args.out / "baselines.csv", index=False)
         md = table[[c for c in COLUMNS if c in table]].to_markdown(index=False, floatfmt=".4g")

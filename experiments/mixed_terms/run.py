@@ -59,8 +59,7 @@ def one_job(form: str, seed: int, args, parent: Parent) -> dict:
         model = job_model(parent.uri, row["run_id"])
         for target in EXTRA_TARGETS:
             try:
-                row[f"regret_{target}"] = program_target(cfg, model, target,
-                                                         args.optima)["regret"]
+                row[f"regret_{target}"] = program_target(cfg, model, target)["regret"]
             except Exception as err:
                 row[f"regret_{target}"] = float("nan")
                 row["status"] = f"ok; {target}: {type(err).__name__}: {err}"[:160]
@@ -135,7 +134,6 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     args.out.mkdir(parents=True, exist_ok=True)
-    args.optima = {}  # true optima per target, shared by all jobs (same system and settings)
     params = {"forms": ",".join(args.forms), "seeds": str(args.seeds),
               "max_time_s": args.max_time, "threads": args.threads,
               "overrides": " ".join(args.overrides)}

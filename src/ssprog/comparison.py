@@ -1,6 +1,6 @@
 """Side-by-side experiments, at the edge: compose jobs as the ``ssprog`` app would, run them as
 nested MLflow children of one parent run, and program a finished job's model for other
-targets on the true ODE (true optima cached per target)."""
+targets on the true ODE (true optima computed once per process, `ssprog.optimum_cache`)."""
 
 from __future__ import annotations
 
@@ -18,11 +18,12 @@ from ssprog.cli import CONF_DIR
 from ssprog.config.validate import build_objective, validate
 from ssprog.models.koopman import KoopmanModel
 from ssprog.models.serialize import load_model
+from ssprog.optimum_cache import shared_true_optimum
 from ssprog.pipeline import run_job
 from ssprog.programming.solve import solve_program
 from ssprog.programming.steady_state import SteadyStateMap
 from ssprog.tracking import ensure_experiment, resolve_tracking_uri
-from ssprog.verification import TrueOptimum, steady_state_or_raise, true_optimum
+from ssprog.verification import steady_state_or_raise
 
 
 def compose_job(overrides: Sequence[str]) -> DictConfig:
@@ -88,11 +89,9 @@ def job_model(uri: str, run_id: str) -> KoopmanModel:
         return load_model(path)
 
 
-def program_target(cfg: DictConfig, model: KoopmanModel, target: str,
-                   optima: dict[str, TrueOptimum] | None = None) -> dict[str, object]:
+def program_target(cfg: DictConfig, model: KoopmanModel, target: str) -> dict[str, object]:
     """Program ``model`` for ``target`` as the job's program group says, verify u* on the true
-    ODE and return u* and the regret. ``optima`` caches the true optimum per target (valid
-    for one system and verification setting)."""
+    ODE and return u* and the regret (the true optimum computed once per process)."""
     cfg = cfg.copy()
     cfg.program.target = target
     v = validate(cfg)
@@ -103,9 +102,6 @@ def program_target(cfg: DictConfig, model: KoopmanModel, target: str,
                          constraints=ss.constraints(p.stability_margin), n_grid=p.n_grid,
                          n_best=p.n_best)
     x = steady_state_or_raise(system, prog.u_star, system.x0, tol=vc.tol, max_time=vc.max_time)
-    optima = {} if optima is None else optima
-    if target not in optima:
-        optima[target] = true_optimum(system, obj, system.x0, n_grid=vc.true_grid,
-                                      n_refine=vc.n_refine, tol=vc.tol, max_time=vc.max_time)
+    opt, _ = shared_true_optimum(cfg, system, obj)
     return {"u_star": prog.u_star.tolist(), "at_vertex": prog.at_vertex,
-            "regret": obj.regret(optima[target].value, float(obj.value(x)))}
+            "regret": obj.regret(opt.value, float(obj.value(x)))}

@@ -29,6 +29,7 @@ from ssprog.evaluation import (
     relative_errors,
 )
 from ssprog.models.serialize import save_model
+from ssprog.optimum_cache import shared_true_optimum
 from ssprog.programming.conservation import ClassSteadyStateMap
 from ssprog.programming.solve import solve_program
 from ssprog.programming.steady_state import SteadyStateMap
@@ -42,7 +43,6 @@ from ssprog.tracking import (
 from ssprog.verification import (
     NoSteadyState,
     steady_state_or_raise,
-    true_optimum,
     true_steady_state,
 )
 
@@ -247,8 +247,7 @@ def _run_stages(cfg: DictConfig, v: Validated, uri: str, run_id: str, out: Path,
     x0 = system.x0
     try:
         x_true_star = steady_state_or_raise(system, u_star, x0, tol=vc.tol, max_time=vc.max_time)
-        opt = true_optimum(system, objective, x0, n_grid=vc.true_grid, n_refine=vc.n_refine,
-                           tol=vc.tol, max_time=vc.max_time)
+        opt, cached = shared_true_optimum(cfg, system, objective)  # once per process
     except NoSteadyState as err:
         result.update(status="no steady state reached", reason=str(err))
         mlflow.log_dict(result, "programming.json")
@@ -286,7 +285,8 @@ def _run_stages(cfg: DictConfig, v: Validated, uri: str, run_id: str, out: Path,
              **{f"u_star_{j}": float(u) for j, u in enumerate(u_star)}, **timings,
              "time_total_s": time.perf_counter() - t0}
     mlflow.log_metrics(final)
-    mlflow.set_tags({"program_status": "ok", "u_star_at_vertex": str(prog.at_vertex)})
+    mlflow.set_tags({"program_status": "ok", "u_star_at_vertex": str(prog.at_vertex),
+                     "true_optimum": "from this process's cache" if cached else "computed"})
     _figures_after_program(system, objective, model, ss_map, opt, u_star, u_rand, x0, vc, out,
                            train.U.mean(1))
     log.info("test error %.4f | u* %s | regret %.3g", metrics["test_multistep_rel_err"],
