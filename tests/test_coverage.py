@@ -46,3 +46,9 @@ def test_report_splits_the_mean_error_by_the_flags():
     assert metrics["test_multistep_rel_err_outside_hull"] == pytest.approx(0.2)
     metrics, _ = coverage_report(train, test[:2], np.array([0.01, 0.03]))
     assert "test_multistep_rel_err_outside_hull" not in metrics
+
+
+def test_collinear_training_inputs_fall_back_to_their_bounding_box():
+    train = _constant([[0, 0], [1, 1], [2, 2]])  # no 2-D hull
+    test = _constant([[1, 1], [2, 0], [3, 3]])
+    assert outside_input_hull(train, test).tolist() == [False, False, True]

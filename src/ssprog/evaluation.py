@@ -42,8 +42,9 @@ def multistep_report(model: KoopmanModel, data: TrajectoryData, train_std: np.nd
 
 def outside_input_hull(train_U: np.ndarray, U: np.ndarray, tol: float = 1e-9) -> np.ndarray:
     """Per trajectory of ``U`` (N, T, m): does any of its inputs lie outside the convex hull of
-    all training inputs ``train_U`` (N', T', m)? (An interval for one input; inputs that span
-    less than the full space, e.g. one held at a constant, are checked on the others.)"""
+    all training inputs ``train_U`` (N', T', m)? (An interval for one input; an input held at
+    one value in training is checked on its own; too few or flat training inputs for a hull
+    fall back to their bounding box.)"""
     pts = np.unique(train_U.reshape(-1, train_U.shape[-1]), axis=0)
     q = U.reshape(-1, U.shape[-1])
     varied = np.ptp(pts, axis=0) > 0
@@ -52,12 +53,12 @@ def outside_input_hull(train_U: np.ndarray, U: np.ndarray, tol: float = 1e-9) ->
     if pts.shape[1] == 1:
         out |= (q[:, 0] < pts[:, 0].min() - tol) | (q[:, 0] > pts[:, 0].max() + tol)
     elif pts.shape[1] > 1:
+        slack = tol * max(np.abs(pts).max(), 1.0)
         try:
             eq = ConvexHull(pts).equations  # inside: normal @ q + offset <= 0 for every facet
-        except QhullError:  # too few or degenerate training inputs: no hull to test against
-            return np.zeros(len(U), bool)
-        scale = np.abs(pts).max()
-        out |= np.any(q @ eq[:, :-1].T + eq[:, -1] > tol * max(scale, 1.0), axis=1)
+            out |= np.any(q @ eq[:, :-1].T + eq[:, -1] > slack, axis=1)
+        except QhullError:  # too few or flat training inputs: their bounding box instead
+            out |= np.any((q < pts.min(0) - slack) | (q > pts.max(0) + slack), axis=1)
     return out.reshape(U.shape[:-1]).any(axis=1)
 
 
