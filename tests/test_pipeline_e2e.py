@@ -50,6 +50,7 @@ def test_tiny_run_logs_everything(tiny, store, tmp_path):
     assert set(prog) >= PROGRAMMING_KEYS
     assert prog["status"] == "ok" and len(prog["u_star"]) == 2
     assert prog["u_star_outside_training_hull"] in (0.0, 1.0)
+    assert prog["u_star_outside_training_hull"] == m["u_star_outside_training_hull"]
     assert prog["regret"] >= -1e-6 and abs(prog["regret"] - m["regret"]) < 1e-12
     # the logged MLflow model loads back and predicts 99 steps from an initial state
     mlflow.set_tracking_uri(store)

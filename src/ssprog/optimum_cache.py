@@ -23,11 +23,10 @@ _cache: OrderedDict[str, TrueOptimum] = OrderedDict()
 def optimum_key(cfg: DictConfig) -> str:
     """What the true optimum depends on: the whole system group, the objective keys of the
     program group and the verification settings that shape the search."""
-    p = cfg.program
+    p = OmegaConf.to_container(cfg.program, resolve=True)
     return json.dumps({"system": OmegaConf.to_container(cfg.system, resolve=True),
-                       "objective": {k: OmegaConf.to_container(p, resolve=True).get(k)
-                                     for k in _OBJECTIVE_KEYS},
-                       "verify": {k: p.verify[k] for k in _VERIFY_KEYS}},
+                       "objective": {k: p.get(k) for k in _OBJECTIVE_KEYS},
+                       "verify": {k: p["verify"][k] for k in _VERIFY_KEYS}},
                       sort_keys=True, default=str)
 
 

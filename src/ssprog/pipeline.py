@@ -164,7 +164,7 @@ def _run_stages(cfg: DictConfig, v: Validated, uri: str, run_id: str, out: Path,
             fit_info = fit_deepdmd(
                 estimator, dm, optimizer, scheduler, cfg.trainer, ckpt_dir=out / "checkpoints",
                 logger=logger, resume_from=resume_from, extra_callbacks=callbacks,
-                upload_checkpoint=upload, upload_every=max(every, 1))
+                upload_checkpoint=upload, upload_every=every)
         finally:  # also when interrupted or diverged: the last checkpoint is kept
             if (out / "checkpoints").is_dir():
                 mlflow.log_artifacts(str(out / "checkpoints"), artifact_path="checkpoints")
@@ -200,7 +200,8 @@ def _run_stages(cfg: DictConfig, v: Validated, uri: str, run_id: str, out: Path,
             "prediction_vs_truth.png" if label == "median" else "prediction_worst.png", out)
     coverage, outside = coverage_report(train.U, test.U, errs)
     mlflow.log_metrics(coverage)
-    _log_fig(plotting.error_by_input_figure(test.U.mean(1), errs, outside, train.U.mean(1),
+    u_train = train.U.mean(1)  # one (mean) input per trajectory, for the figures
+    _log_fig(plotting.error_by_input_figure(test.U.mean(1), errs, outside, u_train,
                                             val.U.mean(1), system.input_names),
              "error_by_input.png", out)
     _log_fig(plotting.eigenvalue_figure(model.eigenvalues()), "eigenvalues.png", out)
@@ -288,7 +289,7 @@ def _run_stages(cfg: DictConfig, v: Validated, uri: str, run_id: str, out: Path,
     mlflow.set_tags({"program_status": "ok", "u_star_at_vertex": str(prog.at_vertex),
                      "true_optimum": "from this process's cache" if cached else "computed"})
     _figures_after_program(system, objective, model, ss_map, opt, u_star, u_rand, x0, vc, out,
-                           train.U.mean(1))
+                           u_train)
     log.info("test error %.4f | u* %s | regret %.3g", metrics["test_multistep_rel_err"],
              np.round(u_star, 4).tolist(), regret)
     return float(metrics["test_multistep_rel_err"])
