@@ -62,7 +62,8 @@ def main() -> None:
     sp = split_trajectories(data.n_trajectories, cfg.dataset.n_val, cfg.dataset.n_test, args.seed)
     train, val, test = (data.subset(i) for i in (sp.train, sp.val, sp.test))
     xs, us = Standardizer.fit(train.X), Standardizer.fit(train.U)
-    net = instantiate(cfg.model)
+    net = instantiate(cfg.model, _convert_="all")
+    net.fit_observables(xs.transform(train.X), us.transform(train.U), xs, us)
     dm = TrajectoryDataModule(train, val, test, xs, us, window=net.horizon,
                               batch_size=cfg.dataset.batch_size, seed=args.seed)
     lit = KoopmanLitModule(net, instantiate(cfg.optimizer), xs,

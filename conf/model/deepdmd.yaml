@@ -23,3 +23,7 @@ horizon: 20
 multistep_weight: 1.0
 lambda1: 0.0
 lambda2: 0.0
+# fixed EDMD dictionaries next to the networks' features (ssprog.models.dictionaries specs):
+# psi_x = [z; x_observables(z); phi_x(z)], psi_u = [v; u_observables(v); phi_u(v); 1]
+x_observables: []  # e.g. [{kind: hill, K: [0.1, 1.0, 10.0]}] (physical units)
+u_observables: []  # e.g. [{kind: monomials, degree: 3}]

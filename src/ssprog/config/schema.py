@@ -117,6 +117,9 @@ class DeepDMDConfig:
     conserve: bool = False  # keep the system's conserved totals exactly (rows set from data)
     rest_weight: float = 0.0  # loss on the model's steady state vs the data's rest states
     rest_tol: float = 1e-6  # a training trajectory is at rest if its last step changes < this
+    # fixed EDMD observables between z and the network's (e.g. kind: hill); [] = none
+    x_observables: list[ObservableConfig] = field(default_factory=list)
+    u_observables: list[ObservableConfig] = field(default_factory=list)  # fixed, in psi_u
 
 
 @dataclass

@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import copy
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 import torch
 from torch import nn
 
 from ssprog.data.trajectories import Standardizer
+from ssprog.models.dictionaries import build_features
 from ssprog.models.koopman import MIXED_FORMS, KoopmanModel, mixed_features
 
 EXPLICIT_FORMS = ("none", "sep_ux")  # steady state (I - A(u))^-1 Ku psi_u, A not state-dependent
@@ -49,9 +51,12 @@ def input_box(v: torch.Tensor) -> torch.Tensor:
 
 
 class DeepKoopman(nn.Module):
-    """Neural observables psi_x(z) = [z; phi_x(z)], psi_u(v) = [v; phi_u(v) (; 1)] and the
-    Koopman blocks Kx, Ku (and Kxu for mixed forms), with the paper's loss plus an optional
-    multi-step state-prediction term.
+    """Observables psi_x(z) = [z; d(z); phi_x(z)], psi_u(v) = [v; d_u(v); phi_u(v) (; 1)] (phi:
+    networks) and the Koopman blocks Kx, Ku (and Kxu for mixed forms), with the paper's loss
+    plus an optional multi-step state-prediction term. d and d_u are fixed EDMD dictionaries
+    (``x_observables``, ``u_observables``: specs of `ssprog.models.dictionaries.build_features`,
+    e.g. Hill functions of the physical state, monomials of the input; fitted by
+    `fit_observables`), empty by default.
 
     ``mixed`` (see `ssprog.models.koopman`): ``sep_ux`` adds K_xu M_u(u) psi_x (bilinear in
     the propagated lifted state), ``sep_xu`` adds K_xu M_x(x) psi_u with M_x on the re-lifted
@@ -97,6 +102,8 @@ class DeepKoopman(nn.Module):
         conserve: bool = False,
         rest_weight: float = 0.0,
         rest_tol: float = 1e-6,
+        x_observables: Sequence[Mapping] = (),
+        u_observables: Sequence[Mapping] = (),
     ) -> None:
         super().__init__()
         if mixed not in MIXED_FORMS:
@@ -124,8 +131,12 @@ class DeepKoopman(nn.Module):
         self.input_constant = input_constant
         self.phi_x = dense(n_states, n_lift_x, width, depth, activation) if n_lift_x else None
         self.phi_u = dense(n_inputs, n_lift_u, width, depth, activation) if n_lift_u else None
-        self.nl = n_states + n_lift_x
-        self.ml = n_inputs + n_lift_u + int(input_constant)
+        self.dictionary = build_features(list(x_observables), n_states, "model.x_observables")
+        self.u_dictionary = build_features(list(u_observables), n_inputs, "model.u_observables")
+        self.nl = n_states + self.dictionary.n_features + n_lift_x
+        self.ml = n_inputs + self.u_dictionary.n_features + n_lift_u + int(input_constant)
+        if len(self.dictionary.parts) or len(self.u_dictionary.parts):  # set by fit_observables
+            self.register_buffer("observables_fitted", torch.tensor(False))
         self.Kx = nn.Parameter(torch.eye(self.nl) * 0.9 + 0.01 * torch.randn(self.nl, self.nl))
         self.Ku = nn.Parameter(0.01 * torch.randn(self.nl, self.ml))
         self.phi_xu, self.mixed_inputs = None, None
@@ -204,13 +215,33 @@ class DeepKoopman(nn.Module):
             raise RuntimeError("model.conserve=true but set_conserved was never called")
         return P.to(dtype)
 
+    def fit_observables(self, z: np.ndarray, v: np.ndarray, x_scaler: Standardizer,
+                        u_scaler: Standardizer) -> None:
+        """Fit the fixed dictionaries (``x_observables``, ``u_observables``) on scaled training
+        states z (..., n) and inputs v (..., m); their fitted data are buffers, saved with the
+        weights."""
+        self.dictionary.fit(np.asarray(z, float).reshape(-1, self.n_states), x_scaler)
+        self.u_dictionary.fit(np.asarray(v, float).reshape(-1, self.n_inputs), u_scaler)
+        if hasattr(self, "observables_fitted"):
+            self.observables_fitted.fill_(True)
+
+    def _check_observables_fitted(self) -> None:
+        if hasattr(self, "observables_fitted") and not bool(self.observables_fitted):
+            raise RuntimeError("model.x_observables / model.u_observables: fit_observables was "
+                               "never called (the fixed dictionaries need the training data)")
+
     def psi_x(self, z: torch.Tensor) -> torch.Tensor:
-        """State-inclusive state observables."""
-        return z if self.phi_x is None else torch.cat([z, self.phi_x(z)], dim=-1)
+        """State-inclusive state observables [z; d(z); phi_x(z)]."""
+        parts = [z, self.dictionary(z)]
+        if self.phi_x is not None:
+            parts.append(self.phi_x(z))
+        return torch.cat(parts, dim=-1)
 
     def psi_u(self, v: torch.Tensor) -> torch.Tensor:
         """Input-inclusive input observables."""
-        parts = [v] if self.phi_u is None else [v, self.phi_u(v)]
+        parts = [v, self.u_dictionary(v)]
+        if self.phi_u is not None:
+            parts.append(self.phi_u(v))
         if self.input_constant:
             parts.append(torch.ones_like(v[..., :1]))
         return torch.cat(parts, dim=-1)
@@ -286,6 +317,7 @@ class DeepKoopman(nn.Module):
         one_step = (psi[:, 1:] - pred).pow(2).mean()
         terms = {"one_step": one_step}
         total = one_step
+        self._check_observables_fitted()
         if self.conserve:
             self._projector()  # refuse to train a conserving model without its rows
         if self.multistep_weight > 0:
@@ -323,6 +355,7 @@ class DeepKoopman(nn.Module):
 
     def to_koopman(self, x_scaler: Standardizer, u_scaler: Standardizer) -> KoopmanModel:
         """A float64 `KoopmanModel` copy of this network (detached from training)."""
+        self._check_observables_fitted()
         net = copy.deepcopy(self).double().eval()
         for p in net.parameters():
             p.requires_grad_(False)
