@@ -140,7 +140,7 @@ def _run_stages(cfg: DictConfig, v: Validated, uri: str, run_id: str, out: Path,
     model_kwargs = {k: val for k, val in OmegaConf.to_container(cfg.model).items()
                     if not k.startswith("_")}
     estimator = instantiate(cfg.model, _convert_="all")
-    if hasattr(estimator, "fit_observables"):  # deepDMD's fixed dictionary, if any
+    if hasattr(estimator, "fit_observables"):  # deepDMD's fixed dictionaries, if any
         estimator.fit_observables(x_scaler.transform(train.X), u_scaler.transform(train.U),
                                   x_scaler, u_scaler)
     if getattr(estimator, "conserve", False):  # the totals, on the scaled state
