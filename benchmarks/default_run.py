@@ -18,8 +18,12 @@ def main() -> None:
     overrides = sys.argv[1:]
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
-        proc = subprocess.run([sys.executable, "-m", "ssprog", "trainer.enable_progress_bar=false",
-                               *overrides], cwd=tmp, capture_output=True, text=True)
+        proc = subprocess.run(
+            [sys.executable, "-m", "ssprog", "trainer.enable_progress_bar=false", *overrides],
+            cwd=tmp,
+            capture_output=True,
+            text=True,
+        )
         wall = time.perf_counter() - t0
         if proc.returncode != 0:
             print(proc.stderr[-3000:])
@@ -30,8 +34,16 @@ def main() -> None:
         m = run.data.metrics
         print(f"overrides={overrides}")
         print(f"wall_seconds={wall:.1f} status={run.info.status}")
-        for key in ("time_data_s", "time_fit_s", "time_program_s", "time_verify_s",
-                    "test_multistep_rel_err", "regret", "epochs", "Kx_spectral_radius"):
+        for key in (
+            "time_data_s",
+            "time_fit_s",
+            "time_program_s",
+            "time_verify_s",
+            "test_multistep_rel_err",
+            "regret",
+            "epochs",
+            "Kx_spectral_radius",
+        ):
             if key in m:
                 print(f"{key}={m[key]:.4g}")
 

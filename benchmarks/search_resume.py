@@ -27,8 +27,9 @@ def _finished(db: Path) -> int:
         return 0
     try:
         with sqlite3.connect(db) as con:
-            return con.execute("SELECT COUNT(*) FROM trials WHERE state IN "
-                               "('COMPLETE', 'PRUNED')").fetchone()[0]
+            return con.execute(
+                "SELECT COUNT(*) FROM trials WHERE state IN ('COMPLETE', 'PRUNED')"
+            ).fetchone()[0]
     except sqlite3.OperationalError:  # tables not created yet
         return 0
 
@@ -49,11 +50,21 @@ def main() -> None:
     work = args.workdir or Path(tempfile.mkdtemp(prefix="ssprog-search-"))
     work.mkdir(parents=True, exist_ok=True)
     db, uri = work / "optuna.db", f"sqlite:///{work.resolve() / 'mlflow.db'}"
-    cmd = ["ssprog-search", f"search={args.search}", f"search.n_trials={args.trials}", *JOB,
-           f"tracking.tracking_uri={uri}"]
+    cmd = [
+        "ssprog-search",
+        f"search={args.search}",
+        f"search.n_trials={args.trials}",
+        *JOB,
+        f"tracking.tracking_uri={uri}",
+    ]
     t0 = time.perf_counter()
-    first = subprocess.Popen(cmd, cwd=work, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                             preexec_fn=_ctrl_c_enabled)
+    first = subprocess.Popen(
+        cmd,
+        cwd=work,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        preexec_fn=_ctrl_c_enabled,
+    )
     while _finished(db) < args.interrupt_after and first.poll() is None:
         time.sleep(1)
     time.sleep(3)  # into the next trial
@@ -65,22 +76,31 @@ def main() -> None:
     study = optuna.load_study(study_name=args.search, storage=f"sqlite:///{db}")
     client = MlflowClient(uri)
     parent = client.get_run(study.user_attrs["mlflow_parent_run_id"])
-    kids = client.search_runs([parent.info.experiment_id],
-                              f"tags.`mlflow.parentRunId` = '{parent.info.run_id}'")
+    kids = client.search_runs(
+        [parent.info.experiment_id], f"tags.`mlflow.parentRunId` = '{parent.info.run_id}'"
+    )
     best = study.best_trial
     result = {
-        "trials": args.trials, "interrupted_after_finished": at_interrupt,
-        "first_exit_code": first_code, "resume_exit_code": second.returncode,
-        "states": {s.name: sum(t.state == s for t in study.trials)
-                   for s in optuna.trial.TrialState},
-        "best_trial": best.number, "best_value": best.value,
+        "trials": args.trials,
+        "interrupted_after_finished": at_interrupt,
+        "first_exit_code": first_code,
+        "resume_exit_code": second.returncode,
+        "states": {
+            s.name: sum(t.state == s for t in study.trials) for s in optuna.trial.TrialState
+        },
+        "best_trial": best.number,
+        "best_value": best.value,
         "best_run_id_study": best.user_attrs.get("mlflow_run_id"),
         "best_run_id_mlflow_report": parent.data.tags.get("best_run_id"),
-        "parent_status": parent.info.status, "children": len(kids),
-        "children_status": {s: sum(k.info.status == s for k in kids)
-                            for s in ("FINISHED", "KILLED", "FAILED")},
+        "parent_status": parent.info.status,
+        "children": len(kids),
+        "children_status": {
+            s: sum(k.info.status == s for k in kids) for s in ("FINISHED", "KILLED", "FAILED")
+        },
         "same_best": best.user_attrs.get("mlflow_run_id") == parent.data.tags.get("best_run_id"),
-        "wall_s": round(wall, 1), "workdir": str(work)}
+        "wall_s": round(wall, 1),
+        "workdir": str(work),
+    }
     text = json.dumps(result, indent=2)
     print(text)
     if args.out:

@@ -34,10 +34,19 @@ def main() -> None:
         return rk4(system, x0, u, args.steps, substeps=args.substeps)
 
     def scipy_ref():
-        return np.stack([
-            solve_ivp(lambda _t, x, ui=ui: system.rhs(x, ui), (0, t_eval[-1]), xi,
-                      t_eval=t_eval, rtol=1e-8, atol=1e-10).y.T
-            for xi, ui in zip(x0, u, strict=True)])
+        return np.stack(
+            [
+                solve_ivp(
+                    lambda _t, x, ui=ui: system.rhs(x, ui),
+                    (0, t_eval[-1]),
+                    xi,
+                    t_eval=t_eval,
+                    rtol=1e-8,
+                    atol=1e-10,
+                ).y.T
+                for xi, ui in zip(x0, u, strict=True)
+            ]
+        )
 
     times = {}
     for name, fn in (("rk4_vectorised", ours), ("solve_ivp_loop", scipy_ref)):

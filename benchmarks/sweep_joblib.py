@@ -41,11 +41,13 @@ from ssprog.tracking import ensure_experiment
 
 # a fixed piece of the jobs' own work (vectorised RK4 of the IFFL, numpy, one thread) used to
 # measure what two processes on this machine can give: 2 x (time alone) / (time of two at once)
-KERNEL = ("import time; import numpy as np; from ssprog.simulate import rk4; "
-          "from ssprog.systems.iffl import IFFL; s = IFFL(dt=0.2); "
-          "x0 = np.random.default_rng(0).uniform(0, 10, (400, 5)); t = time.perf_counter(); "
-          "[rk4(s, x0, np.full((400, 2), 5.0), 1000, substeps=2) for _ in range({reps})]; "
-          "print(time.perf_counter() - t)")
+KERNEL = (
+    "import time; import numpy as np; from ssprog.simulate import rk4; "
+    "from ssprog.systems.iffl import IFFL; s = IFFL(dt=0.2); "
+    "x0 = np.random.default_rng(0).uniform(0, 10, (400, 5)); t = time.perf_counter(); "
+    "[rk4(s, x0, np.full((400, 2), 5.0), 1000, substeps=2) for _ in range({reps})]; "
+    "print(time.perf_counter() - t)"
+)
 
 
 def parallel_ceiling(reps: int = 3) -> dict:
@@ -53,25 +55,35 @@ def parallel_ceiling(reps: int = 3) -> dict:
     speedup two workers can reach here (2.0 on two independent cores)."""
     cmd = [sys.executable, "-c", KERNEL.replace("{reps}", str(reps))]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
-    alone = float(subprocess.run(cmd, capture_output=True, text=True, env=env,
-                                 check=True).stdout)
-    procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=env)
-             for _ in range(2)]
+    alone = float(subprocess.run(cmd, capture_output=True, text=True, env=env, check=True).stdout)
+    procs = [subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=env) for _ in range(2)]
     both = max(float(p.communicate()[0]) for p in procs)
-    return {"kernel_alone_s": round(alone, 3), "kernel_two_at_once_s": round(both, 3),
-            "ceiling": round(2 * alone / both, 3)}
+    return {
+        "kernel_alone_s": round(alone, 3),
+        "kernel_two_at_once_s": round(both, 3),
+        "ceiling": round(2 * alone / both, 3),
+    }
 
 
-JOBS = {"default": ["tracking.log_model=false"],
-        "short": ["tracking.log_model=false", "trainer.max_epochs=10"],
-        "tiny": ["experiment=tiny", "tracking.log_model=false"]}
+JOBS = {
+    "default": ["tracking.log_model=false"],
+    "short": ["tracking.log_model=false", "trainer.max_epochs=10"],
+    "tiny": ["experiment=tiny", "tracking.log_model=false"],
+}
 LAUNCHER_CLASS = {"basic": "BasicLauncher", "parallel": "JoblibLauncher"}  # parent's tag
 
 
 def sweep(launcher: str, n_jobs: int, uri: str, workdir: Path, job: list[str]) -> dict:
     """Run one sweep as the ``ssprog`` console script; wall time and its parent's children."""
-    cmd = ["ssprog", "-m", *job, f"seed=range({n_jobs})", f"hydra/launcher={launcher}",
-           f"tracking.tracking_uri={uri}", f"hydra.sweep.dir={workdir / launcher}"]
+    cmd = [
+        "ssprog",
+        "-m",
+        *job,
+        f"seed=range({n_jobs})",
+        f"hydra/launcher={launcher}",
+        f"tracking.tracking_uri={uri}",
+        f"hydra.sweep.dir={workdir / launcher}",
+    ]
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, cwd=workdir, capture_output=True, text=True)
     wall = time.perf_counter() - t0
@@ -79,17 +91,24 @@ def sweep(launcher: str, n_jobs: int, uri: str, workdir: Path, job: list[str]) -
         sys.exit(f"{launcher} sweep failed:\n{proc.stderr[-3000:]}")
     client = MlflowClient(uri)
     exp = client.get_experiment_by_name("ssprog")
-    (parent,) = client.search_runs([exp.experiment_id],
-                                   f"tags.`hydra.launcher` = '{LAUNCHER_CLASS[launcher]}'")
-    kids = client.search_runs([exp.experiment_id],
-                              f"tags.`mlflow.parentRunId` = '{parent.info.run_id}'")
-    return {"launcher": launcher, "wall_s": round(wall, 2), "parent": parent.info.run_id,
-            "parent_status": client.get_run(parent.info.run_id).info.status,
-            "children": len(kids),
-            "children_finished": sum(k.info.status == "FINISHED" for k in kids),
-            # first child start -> last child end: the jobs alone, without process/worker start-up
-            "children_span_s": round((max(k.info.end_time for k in kids)
-                                      - min(k.info.start_time for k in kids)) / 1000, 2)}
+    (parent,) = client.search_runs(
+        [exp.experiment_id], f"tags.`hydra.launcher` = '{LAUNCHER_CLASS[launcher]}'"
+    )
+    kids = client.search_runs(
+        [exp.experiment_id], f"tags.`mlflow.parentRunId` = '{parent.info.run_id}'"
+    )
+    return {
+        "launcher": launcher,
+        "wall_s": round(wall, 2),
+        "parent": parent.info.run_id,
+        "parent_status": client.get_run(parent.info.run_id).info.status,
+        "children": len(kids),
+        "children_finished": sum(k.info.status == "FINISHED" for k in kids),
+        # first child start -> last child end: the jobs alone, without process/worker start-up
+        "children_span_s": round(
+            (max(k.info.end_time for k in kids) - min(k.info.start_time for k in kids)) / 1000, 2
+        ),
+    }
 
 
 def main() -> None:
@@ -99,8 +118,12 @@ def main() -> None:
     ap.add_argument("--workdir", type=Path, default=None)
     ap.add_argument("--out", type=Path, default=None)
     ap.add_argument("--joblib-first", action="store_true", help="time the joblib sweep first")
-    ap.add_argument("--rounds", type=int, default=1,
-                    help="time the pair this many times, alternating the order (ABBA...)")
+    ap.add_argument(
+        "--rounds",
+        type=int,
+        default=1,
+        help="time the pair this many times, alternating the order (ABBA...)",
+    )
     ap.add_argument("overrides", nargs="*", help="extra job overrides, e.g. trainer.max_epochs=20")
     args = ap.parse_args()
     workdir = args.workdir or Path(tempfile.mkdtemp(prefix="ssprog-bench-"))
@@ -117,20 +140,31 @@ def main() -> None:
             uri = f"sqlite:///{sub.resolve() / 'mlflow.db'}"
             ensure_experiment(uri, "ssprog")  # the store exists before the sweep is timed
             timed[launcher] = sweep(launcher, args.jobs, uri, sub, job)
-        rounds.append({"order": order, "basic": timed["basic"], "joblib": timed["parallel"],
-                       "speedup": round(timed["basic"]["wall_s"]
-                                        / timed["parallel"]["wall_s"], 3)})
+        rounds.append(
+            {
+                "order": order,
+                "basic": timed["basic"],
+                "joblib": timed["parallel"],
+                "speedup": round(timed["basic"]["wall_s"] / timed["parallel"]["wall_s"], 3),
+            }
+        )
 
     def total(launcher: str, key: str) -> float:
         return sum(r[launcher][key] for r in rounds)
 
-    result = {"jobs": args.jobs, "job_overrides": job, "rounds": rounds,
-              "speedup": round(total("basic", "wall_s") / total("joblib", "wall_s"), 3),
-              "speedup_jobs_only": round(total("basic", "children_span_s")
-                                         / total("joblib", "children_span_s"), 3),
-              "target": 1.6, "workdir": str(workdir),
-              # measured before and after the sweeps: the machine's load can change between
-              "parallel_ceiling": [ceiling_before, parallel_ceiling()]}
+    result = {
+        "jobs": args.jobs,
+        "job_overrides": job,
+        "rounds": rounds,
+        "speedup": round(total("basic", "wall_s") / total("joblib", "wall_s"), 3),
+        "speedup_jobs_only": round(
+            total("basic", "children_span_s") / total("joblib", "children_span_s"), 3
+        ),
+        "target": 1.6,
+        "workdir": str(workdir),
+        # measured before and after the sweeps: the machine's load can change between
+        "parallel_ceiling": [ceiling_before, parallel_ceiling()],
+    }
     text = json.dumps(result, indent=2)
     print(text)
     if args.out:

@@ -64,24 +64,46 @@ def main() -> None:
     xs, us = Standardizer.fit(train.X), Standardizer.fit(train.U)
     net = instantiate(cfg.model, _convert_="all")
     net.fit_observables(xs.transform(train.X), us.transform(train.U), xs, us)
-    dm = TrajectoryDataModule(train, val, test, xs, us, window=net.horizon,
-                              batch_size=cfg.dataset.batch_size, seed=args.seed)
-    lit = KoopmanLitModule(net, instantiate(cfg.optimizer), xs,
-                           scheduler=instantiate(cfg.scheduler) if cfg.scheduler else None)
+    dm = TrajectoryDataModule(
+        train,
+        val,
+        test,
+        xs,
+        us,
+        window=net.horizon,
+        batch_size=cfg.dataset.batch_size,
+        seed=args.seed,
+    )
+    lit = KoopmanLitModule(
+        net,
+        instantiate(cfg.optimizer),
+        xs,
+        scheduler=instantiate(cfg.scheduler) if cfg.scheduler else None,
+    )
     clock = Clock(test, xs, us, args.target)
-    trainer = L.Trainer(max_epochs=cfg.trainer.max_epochs, logger=False, callbacks=[clock],
-                        enable_checkpointing=False, enable_progress_bar=False,
-                        enable_model_summary=False, accelerator="cpu", num_sanity_val_steps=0,
-                        limit_val_batches=0)
+    trainer = L.Trainer(
+        max_epochs=cfg.trainer.max_epochs,
+        logger=False,
+        callbacks=[clock],
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        accelerator="cpu",
+        num_sanity_val_steps=0,
+        limit_val_batches=0,
+    )
     trainer.fit(lit, datamodule=dm)
     best = min(clock.curve, key=lambda c: c[2])
     print(f"threads={args.threads} seed={args.seed} target={args.target:.3f}")
     if clock.hit:
-        print(f"reached_target_epoch={clock.hit[0]} train_seconds={clock.hit[1]:.1f} "
-              f"test_err={clock.hit[2]:.4f}")
+        print(
+            f"reached_target_epoch={clock.hit[0]} train_seconds={clock.hit[1]:.1f} "
+            f"test_err={clock.hit[2]:.4f}"
+        )
     else:
-        print(f"target_not_reached epochs={len(clock.curve)} train_seconds="
-              f"{clock.curve[-1][1]:.1f}")
+        print(
+            f"target_not_reached epochs={len(clock.curve)} train_seconds={clock.curve[-1][1]:.1f}"
+        )
     print(f"best_test_err={best[2]:.4f} at_epoch={best[0]} seconds={best[1]:.1f}")
     per_epoch = np.mean(np.diff([0] + [c[1] for c in clock.curve]))
     print(f"seconds_per_epoch={per_epoch:.2f}")

@@ -9,12 +9,23 @@ import mlflow
 from mlflow.entities import Run
 
 # the tiny job, cheaper still: no pyfunc model, a 3x3 true grid, no local refinement
-FAST = ["tracking.log_model=false", "program.verify.true_grid=3", "program.verify.n_refine=0",
-        "program.verify.n_random=1"]
+FAST = [
+    "tracking.log_model=false",
+    "program.verify.true_grid=3",
+    "program.verify.n_refine=0",
+    "program.verify.n_random=1",
+]
 # a closed-form model on the tiny data (no training), for faults after the fit
-DMDC = ["model=dmdc", "torch_threads=1", "dataset.generator.n_trajectories=12",
-        "dataset.generator.n_steps=30", "dataset.n_val=2", "dataset.n_test=4", "program.n_grid=5",
-        *FAST]
+DMDC = [
+    "model=dmdc",
+    "torch_threads=1",
+    "dataset.generator.n_trajectories=12",
+    "dataset.generator.n_steps=30",
+    "dataset.n_val=2",
+    "dataset.n_test=4",
+    "program.n_grid=5",
+    *FAST,
+]
 
 
 def runs(store: str, experiment: str = "ssprog") -> list[Run]:
@@ -43,8 +54,9 @@ def artifacts(store: str, run_id: str, path: str = "") -> set[str]:
 def load_json(store: str, run_id: str, path: str) -> dict:
     """A JSON artifact of a run."""
     with tempfile.TemporaryDirectory() as tmp:
-        local = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=path,
-                                                    tracking_uri=store, dst_path=tmp)
+        local = mlflow.artifacts.download_artifacts(
+            run_id=run_id, artifact_path=path, tracking_uri=store, dst_path=tmp
+        )
         with open(local) as fh:
             return json.load(fh)
 

@@ -8,8 +8,14 @@ import mlflow
 from hydra.core.global_hydra import GlobalHydra
 
 # experiment=tiny with the cheapest verification; no pyfunc model
-FAST = ["experiment=tiny", "tracking.log_model=false", "trainer.max_epochs=2",
-        "program.verify.true_grid=3", "program.verify.n_refine=0", "program.verify.n_random=1"]
+FAST = [
+    "experiment=tiny",
+    "tracking.log_model=false",
+    "trainer.max_epochs=2",
+    "program.verify.true_grid=3",
+    "program.verify.n_refine=0",
+    "program.verify.n_random=1",
+]
 
 
 def run_ssprog(argv: list[str], monkeypatch) -> int:

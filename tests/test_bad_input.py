@@ -33,54 +33,85 @@ CASES = [
     (["experiment=nope"], "experiment: unknown option 'nope' (available: "),
     # misspelled keys, also through `+key=value`, which bypasses Hydra's struct check
     (["model.widht=3"], "model.widht: Key 'widht' not in 'DeepDMDConfig'"),
-    (["+model.widht=3"], "model.widht: unknown key (not in DeepDMDConfig); did you mean "
-                         "model.width?"),
+    (
+        ["+model.widht=3"],
+        "model.widht: unknown key (not in DeepDMDConfig); did you mean model.width?",
+    ),
     (["+foo=1"], "foo: unknown key (not in Config)"),
-    (["+trainer.max_epoch=5"], "trainer.max_epoch: unknown key (not in TrainerConfig); did you "
-                               "mean trainer.max_epochs?"),
+    (
+        ["+trainer.max_epoch=5"],
+        "trainer.max_epoch: unknown key (not in TrainerConfig); did you mean trainer.max_epochs?",
+    ),
     (["+system.params.k9=1"], "system.params.k9: unknown parameter for system 'iffl'"),
     (["model.width"], "Error parsing override 'model.width'"),
     # wrong types
-    (["model.width=abc"], "model.width: Value 'abc' of type 'str' could not be converted to "
-                          "Integer"),
+    (
+        ["model.width=abc"],
+        "model.width: Value 'abc' of type 'str' could not be converted to Integer",
+    ),
     (["system.dt=fast"], "system.dt: Value 'fast' of type 'str' could not be converted to Float"),
     (["system.input_low=3"], "system.input_low: Invalid value assigned: int is not a ListConfig"),
-    (["trainer.max_epochs=1.5"], "trainer.max_epochs: Value '1.5' of type 'float' could not be "
-                                 "converted to Integer"),
+    (
+        ["trainer.max_epochs=1.5"],
+        "trainer.max_epochs: Value '1.5' of type 'float' could not be converted to Integer",
+    ),
     # out-of-range values
     (["system.dt=0"], "system.dt: must be > 0, got 0.0"),
     (["system.dt=-0.1"], "system.dt: must be > 0, got -0.1"),
-    (["system.input_low=[5,0]", "system.input_high=[1,10]"],
-     "system.input_low[0]=5.0 is above system.input_high[0]=1.0"),
-    (["program.target=x9"], "program.target: unknown target state 'x9' for system 'iffl' "
-                            "(states: x0, x1, x2, x3, x4)"),
+    (
+        ["system.input_low=[5,0]", "system.input_high=[1,10]"],
+        "system.input_low[0]=5.0 is above system.input_high[0]=1.0",
+    ),
+    (
+        ["program.target=x9"],
+        "program.target: unknown target state 'x9' for system 'iffl' (states: x0, x1, x2, x3, x4)",
+    ),
     (["program.target=7"], "program.target: unknown target state 7 for system 'iffl'"),
     (["program.target=-1"], "program.target: unknown target state -1 for system 'iffl'"),
-    (["program.objective=ratio", "program.denominator=x7"],
-     "program.denominator: unknown target state 'x7'"),
-    (["dataset.generator.n_trajectories=0"], "dataset.generator.n_trajectories: must be >= 1, "
-                                             "got 0"),
-    (["dataset.generator.n_trajectories=-5"], "dataset.generator.n_trajectories: must be >= 1, "
-                                              "got -5"),
+    (
+        ["program.objective=ratio", "program.denominator=x7"],
+        "program.denominator: unknown target state 'x7'",
+    ),
+    (
+        ["dataset.generator.n_trajectories=0"],
+        "dataset.generator.n_trajectories: must be >= 1, got 0",
+    ),
+    (
+        ["dataset.generator.n_trajectories=-5"],
+        "dataset.generator.n_trajectories: must be >= 1, got -5",
+    ),
     (["dataset.n_test=0"], "dataset.n_test: need n_val >= 0 and n_test >= 1, got 2, 0"),
-    (["dataset.n_test=10"], "dataset.n_test: n_val=2 + n_test=10 leave no training trajectory "
-                            "out of 12"),
+    (
+        ["dataset.n_test=10"],
+        "dataset.n_test: n_val=2 + n_test=10 leave no training trajectory out of 12",
+    ),
     (["model.horizon=30"], "model.horizon: 30 is longer than the trajectories (29 transitions)"),
     (["optimizer.lr=0"], "optimizer.lr: must be > 0, got 0.0"),
     (["program.sense=up"], "program.sense: must be 'max' or 'min', got 'up'"),
     (["tracking.tracking_uri=mlruns"], "tracking.tracking_uri: 'mlruns' is not a URI"),
-    (["dataset=ramp_inputs", "dataset.generator.input_scale=lin"],
-     "dataset.generator.input_scale: must be 'linear' or 'log', got 'lin'"),
-    (["dataset=ramp_inputs", "dataset.generator.input_scale=log"],
-     "dataset.generator.input_scale: log needs system.input_low > 0, got [0.0, 0.0]"),
-    (["dataset=ramp_inputs", "dataset.generator.start=middle"],
-     "dataset.generator.start: must be one of ['random', 'low', 'below'], got 'middle'"),
-    (["dataset.generator.on_class=true"],
-     "dataset.generator.on_class: system 'iffl' has no conservation laws, so no class to draw on"),
+    (
+        ["dataset=ramp_inputs", "dataset.generator.input_scale=lin"],
+        "dataset.generator.input_scale: must be 'linear' or 'log', got 'lin'",
+    ),
+    (
+        ["dataset=ramp_inputs", "dataset.generator.input_scale=log"],
+        "dataset.generator.input_scale: log needs system.input_low > 0, got [0.0, 0.0]",
+    ),
+    (
+        ["dataset=ramp_inputs", "dataset.generator.start=middle"],
+        "dataset.generator.start: must be one of ['random', 'low', 'below'], got 'middle'",
+    ),
+    (
+        ["dataset.generator.on_class=true"],
+        "dataset.generator.on_class: system 'iffl' has no conservation laws, "
+        "so no class to draw on",
+    ),
     (["model.conserve=true"], "model.conserve: system 'iffl' has no conservation laws to keep"),
     (["model.rest_weight=-1"], "model.rest_weight: >= 0"),
-    (["tracking.checkpoint_every_n_epochs=-1"],
-     "tracking.checkpoint_every_n_epochs: must be >= 0 (0: only at the end), got -1"),
+    (
+        ["tracking.checkpoint_every_n_epochs=-1"],
+        "tracking.checkpoint_every_n_epochs: must be >= 0 (0: only at the end), got -1",
+    ),
 ]
 
 
@@ -93,10 +124,10 @@ def ssprog_cli(argv: list[str], monkeypatch, capsys, tmp_path) -> tuple[int, lis
     return exc.value.code, capsys.readouterr().err.strip().splitlines()
 
 
-@pytest.mark.parametrize("overrides, message", CASES,
-                         ids=[" ".join(c[0]) for c in CASES])
-def test_bad_input_is_one_line_naming_the_key(overrides, message, tiny, store, monkeypatch,
-                                              capsys, tmp_path, _empty_store_db):
+@pytest.mark.parametrize("overrides, message", CASES, ids=[" ".join(c[0]) for c in CASES])
+def test_bad_input_is_one_line_naming_the_key(
+    overrides, message, tiny, store, monkeypatch, capsys, tmp_path, _empty_store_db
+):
     code, err = ssprog_cli([*tiny, *overrides], monkeypatch, capsys, tmp_path)
     assert code == 2 and len(err) == 1, err
     assert err[0].startswith(PREFIX + message), err[0]
@@ -112,20 +143,28 @@ def test_sweep_error_names_the_bad_job(tiny, monkeypatch, capsys, tmp_path):
 
 def test_console_script_prints_one_line(tmp_path):
     """The installed ``ssprog`` script itself (not Hydra's multi-line report)."""
-    proc = subprocess.run([Path(sys.executable).parent / "ssprog", "system=nope"],
-                          cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [Path(sys.executable).parent / "ssprog", "system=nope"],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 2 and proc.stdout == ""
     assert proc.stderr.splitlines() == [
         f"{PREFIX}system: unknown option 'nope' (available: "
-        f"{proc.stderr.split('(available: ')[1].strip()}"]
+        f"{proc.stderr.split('(available: ')[1].strip()}"
+    ]
     assert "iffl" in proc.stderr and "_schema" not in proc.stderr
 
 
 def test_api_callers_get_the_same_checks(tiny, store):
     """run_job / validate refuse what the CLI refuses (sweeps and notebooks call them)."""
-    for overrides, message in ((["+foo=1"], "foo: unknown key"),
-                               (["+program.verify.tolx=1"], "program.verify.tolx: unknown key"),
-                               (["system.dt=0"], "system.dt: must be > 0")):
+    for overrides, message in (
+        (["+foo=1"], "foo: unknown key"),
+        (["+program.verify.tolx=1"], "program.verify.tolx: unknown key"),
+        (["system.dt=0"], "system.dt: must be > 0"),
+    ):
         with pytest.raises(ConfigError, match=message):
             pipeline.run_job(compose_config([*tiny, *overrides]))
     assert runs(store) == []
@@ -133,19 +172,26 @@ def test_api_callers_get_the_same_checks(tiny, store):
 
 # ---- the tracking store ------------------------------------------------------------------------
 
-@pytest.mark.parametrize("uri, message", [
-    ("http://127.0.0.1:9", "tracking.tracking_uri: cannot use MLflow store 'http://127.0.0.1:9'"),
-    ("sqlite:///{tmp}/a-file/mlflow.db", "tracking.tracking_uri: cannot "),
-])
-def test_unreachable_store_fails_fast_before_training(uri, message, monkeypatch, capsys,
-                                                      tmp_path):
+
+@pytest.mark.parametrize(
+    "uri, message",
+    [
+        (
+            "http://127.0.0.1:9",
+            "tracking.tracking_uri: cannot use MLflow store 'http://127.0.0.1:9'",
+        ),
+        ("sqlite:///{tmp}/a-file/mlflow.db", "tracking.tracking_uri: cannot "),
+    ],
+)
+def test_unreachable_store_fails_fast_before_training(uri, message, monkeypatch, capsys, tmp_path):
     stages = []
     monkeypatch.setattr(pipeline, "_run_stages", lambda *a, **k: stages.append(1))
     t0 = time.perf_counter()
     (tmp_path / "a-file").write_text("a file where a directory should be")
     uri = uri.format(tmp=tmp_path)
-    code, err = ssprog_cli(["experiment=tiny", f"tracking.tracking_uri={uri}"], monkeypatch,
-                           capsys, tmp_path)
+    code, err = ssprog_cli(
+        ["experiment=tiny", f"tracking.tracking_uri={uri}"], monkeypatch, capsys, tmp_path
+    )
     elapsed = time.perf_counter() - t0
     assert code == 2 and len(err) == 1 and err[0].startswith(PREFIX + message), err
     assert stages == []  # no data, no training
@@ -153,6 +199,7 @@ def test_unreachable_store_fails_fast_before_training(uri, message, monkeypatch,
 
 
 # ---- resume: missing run, corrupt / pickled / mismatched checkpoint, changed config ----------
+
 
 class _Evil:
     """Unpickling this would create a marker file."""
@@ -164,8 +211,12 @@ class _Evil:
         return (Path.touch, (self.marker,))
 
 
-def _killed_run(store: str, tmp_path: Path, checkpoint: bytes | object | None,
-                params: dict[str, str] | None = None) -> str:
+def _killed_run(
+    store: str,
+    tmp_path: Path,
+    checkpoint: bytes | object | None,
+    params: dict[str, str] | None = None,
+) -> str:
     """A KILLED run in ``store`` with ``checkpoints/last.ckpt`` (raw bytes or torch.save'd)."""
     exp = ensure_experiment(store, "ssprog")
     client = mlflow.MlflowClient(store)
@@ -197,16 +248,23 @@ def checkpoints() -> dict[int, dict]:
     return out
 
 
-@pytest.mark.parametrize("case", ["no run", "finished", "no checkpoint", "corrupt", "pickle",
-                                  "mismatch", "changed config"])
-def test_bad_resume_is_refused_and_leaves_the_run_as_it_was(case, tiny, store, monkeypatch,
-                                                           capsys, tmp_path, checkpoints):
+@pytest.mark.parametrize(
+    "case",
+    ["no run", "finished", "no checkpoint", "corrupt", "pickle", "mismatch", "changed config"],
+)
+def test_bad_resume_is_refused_and_leaves_the_run_as_it_was(
+    case, tiny, store, monkeypatch, capsys, tmp_path, checkpoints
+):
     marker = tmp_path / "pickle-code-ran"
-    ckpt = {"no checkpoint": None, "corrupt": b"\x80\x02not a checkpoint at all",
-            "pickle": {"epoch": 1, "state_dict": {}, "x": _Evil(marker)},
-            "mismatch": checkpoints[8]}.get(case, checkpoints[16])
-    rid = _killed_run(store, tmp_path, ckpt,
-                      params={"model.width": "8"} if case == "changed config" else None)
+    ckpt = {
+        "no checkpoint": None,
+        "corrupt": b"\x80\x02not a checkpoint at all",
+        "pickle": {"epoch": 1, "state_dict": {}, "x": _Evil(marker)},
+        "mismatch": checkpoints[8],
+    }.get(case, checkpoints[16])
+    rid = _killed_run(
+        store, tmp_path, ckpt, params={"model.width": "8"} if case == "changed config" else None
+    )
     if case == "finished":
         mlflow.MlflowClient(store).set_terminated(rid, "FINISHED")
     target = "0123456789abcdef" if case == "no run" else rid
@@ -216,11 +274,11 @@ def test_bad_resume_is_refused_and_leaves_the_run_as_it_was(case, tiny, store, m
         "no checkpoint": f"resume: run {rid} has no checkpoints/last.ckpt artifact",
         "corrupt": f"resume: checkpoints/last.ckpt of run {rid} is not a readable checkpoint (",
         "pickle": f"resume: checkpoints/last.ckpt of run {rid} is not a readable checkpoint "
-                  "(refused by torch's weights-only loader: Unsupported global: GLOBAL",
+        "(refused by torch's weights-only loader: Unsupported global: GLOBAL",
         "mismatch": f"resume: checkpoints/last.ckpt of run {rid} does not match the configured "
-                    "model: net.",
+        "model: net.",
         "changed config": f"resume: model.width is 16 but run {rid} used 8 (only trainer.*, "
-                          "tracking.* and torch_threads may change on resume)",
+        "tracking.* and torch_threads may change on resume)",
     }[case]
     if case == "corrupt":  # through the console script: one line, exit 2
         code, err = ssprog_cli([*tiny, f"resume={target}"], monkeypatch, capsys, tmp_path)
@@ -236,6 +294,7 @@ def test_bad_resume_is_refused_and_leaves_the_run_as_it_was(case, tiny, store, m
 
 
 # ---- model files -------------------------------------------------------------------------------
+
 
 def test_model_file_with_pickled_code_is_refused(tmp_path):
     marker = tmp_path / "pickle-code-ran"

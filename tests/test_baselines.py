@@ -32,8 +32,13 @@ def simulate(step, x0: np.ndarray, U: np.ndarray) -> TrajectoryData:
     for k in range(U.shape[1]):
         X.append(step(X[-1], U[:, k]))
     X = np.stack(X, axis=1)
-    return TrajectoryData(X, U, 1.0, tuple(f"x{i}" for i in range(X.shape[-1])),
-                          tuple(f"u{j}" for j in range(U.shape[-1])))
+    return TrajectoryData(
+        X,
+        U,
+        1.0,
+        tuple(f"x{i}" for i in range(X.shape[-1])),
+        tuple(f"u{j}" for j in range(U.shape[-1])),
+    )
 
 
 def linear_system(n: int = 4, m: int = 2):
@@ -48,8 +53,9 @@ def scalers(data: TrajectoryData) -> tuple[Standardizer, Standardizer]:
 
 def test_dmdc_recovers_linear_system_and_predicts_like_it():
     A, B = linear_system()
-    data = simulate(lambda x, u: x @ A.T + u @ B.T, RNG.uniform(-1, 1, (6, 4)),
-                    RNG.uniform(0, 3, (6, 20, 2)))
+    data = simulate(
+        lambda x, u: x @ A.T + u @ B.T, RNG.uniform(-1, 1, (6, 4)), RNG.uniform(0, 3, (6, 20, 2))
+    )
     est = DMDc(4, 2)
     facts = est.fit(data)
     assert np.allclose(est.A.numpy(), A, atol=1e-10) and np.allclose(est.B.numpy(), B, atol=1e-10)
@@ -80,12 +86,19 @@ def test_dmdc_equals_plain_lstsq_on_iffl_data():
 
 def test_two_stage_dmdc_uses_unforced_trajectories():
     A, B = linear_system()
-    forced = simulate(lambda x, u: x @ A.T + u @ B.T, RNG.uniform(-1, 1, (4, 4)),
-                      RNG.uniform(0, 3, (4, 10, 2)))
-    free = simulate(lambda x, u: x @ A.T + u @ B.T, RNG.uniform(-1, 1, (3, 4)),
-                    np.zeros((3, 10, 2)))
-    both = TrajectoryData(np.concatenate([forced.X, free.X]), np.concatenate([forced.U, free.U]),
-                          1.0, forced.state_names, forced.input_names)
+    forced = simulate(
+        lambda x, u: x @ A.T + u @ B.T, RNG.uniform(-1, 1, (4, 4)), RNG.uniform(0, 3, (4, 10, 2))
+    )
+    free = simulate(
+        lambda x, u: x @ A.T + u @ B.T, RNG.uniform(-1, 1, (3, 4)), np.zeros((3, 10, 2))
+    )
+    both = TrajectoryData(
+        np.concatenate([forced.X, free.X]),
+        np.concatenate([forced.U, free.U]),
+        1.0,
+        forced.state_names,
+        forced.input_names,
+    )
     est = DMDc(4, 2, two_stage=True)
     facts = est.fit(both)
     assert facts["fit_n_unforced_trajectories"] == 3
@@ -116,8 +129,9 @@ def test_edmdc_recovers_polynomial_system():
     a, c, d, e, f = 0.8, 0.6, 0.5, 0.3, -0.2
 
     def step(x, u):
-        return np.stack([a * x[:, 0], c * x[:, 1] + d * x[:, 0] ** 2 + e * u[:, 0]
-                         + f * u[:, 0] ** 2], -1)
+        return np.stack(
+            [a * x[:, 0], c * x[:, 1] + d * x[:, 0] ** 2 + e * u[:, 0] + f * u[:, 0] ** 2], -1
+        )
 
     data = simulate(step, RNG.uniform(-2, 2, (6, 2)), RNG.uniform(-1, 2, (6, 15, 1)))
     mono = [{"kind": "monomials", "degree": 2}]
@@ -125,8 +139,9 @@ def test_edmdc_recovers_polynomial_system():
     est.fit(data, Standardizer.identity(2), Standardizer.identity(1))
     model = est.to_koopman(Standardizer.identity(2), Standardizer.identity(1))
     # psi_x = [x1, x2, x1^2, x1 x2, x2^2], psi_u = [u, u^2, 1]
-    assert np.allclose(model.Kx[:3].numpy(), [[a, 0, 0, 0, 0], [0, c, d, 0, 0],
-                                              [0, 0, a * a, 0, 0]], atol=1e-9)
+    assert np.allclose(
+        model.Kx[:3].numpy(), [[a, 0, 0, 0, 0], [0, c, d, 0, 0], [0, 0, a * a, 0, 0]], atol=1e-9
+    )
     assert np.allclose(model.Ku[:3].numpy(), [[0, 0, 0], [e, f, 0], [0, 0, 0]], atol=1e-9)
     fresh = simulate(step, RNG.uniform(-2, 2, (3, 2)), RNG.uniform(-1, 2, (3, 30, 1)))
     xs, us = scalers(data)  # also exact in standardised coordinates
@@ -182,9 +197,14 @@ def test_polynomial_families_match_numpy():
 
 def test_state_inclusive_lifting_and_rbf():
     z = np.random.default_rng(1).normal(size=(200, 3))
-    feats = build_features([{"kind": "monomials", "degree": 2},
-                            {"kind": "rbf", "n_centres": 4, "rbf": "thinplate"},
-                            {"kind": "rbf", "n_centres": 3, "centres": "random"}], 3)
+    feats = build_features(
+        [
+            {"kind": "monomials", "degree": 2},
+            {"kind": "rbf", "n_centres": 4, "rbf": "thinplate"},
+            {"kind": "rbf", "n_centres": 3, "centres": "random"},
+        ],
+        3,
+    )
     lift = StateInclusive(feats, constant=True).fit(z)
     out = lift(torch.as_tensor(z))
     assert out.shape == (200, 3 + 6 + 4 + 3 + 1) == (200, lift.n_out)
@@ -218,8 +238,10 @@ def test_univariate_polynomials_and_hill_features():
     lift = StateInclusive(Hill(2, K=[1.0]), constant=True)
     zz = torch.randn(4, 3, 2, dtype=torch.float64)
     assert lift(zz).shape == (4, 3, 2 + 2 + 1) and torch.equal(lift(zz)[..., :2], zz)
-    for spec, key in (({"kind": "hill", "form": "both"}, "form"), ({"kind": "hill", "K": [0.0]},
-                                                                     "K")):
+    for spec, key in (
+        ({"kind": "hill", "form": "both"}, "form"),
+        ({"kind": "hill", "K": [0.0]}, "K"),
+    ):
         with pytest.raises(ValueError, match=rf"x_obs\[0\]\.{key}"):
             build_features([spec], 2, "x_obs")
 
@@ -231,8 +253,9 @@ def test_bilinear_edmdc_with_hill_dictionary_recovers_hill_system():
     c, d, e, K = 0.7, 0.4, -0.05, 2.0
 
     def step(x, u):
-        return np.stack([x[:, 0], c * x[:, 1] + d * u[:, 0] * K / (K + x[:, 0])
-                         + e * u[:, 0] ** 2], -1)
+        return np.stack(
+            [x[:, 0], c * x[:, 1] + d * u[:, 0] * K / (K + x[:, 0]) + e * u[:, 0] ** 2], -1
+        )
 
     data = simulate(step, RNG.uniform(0, 5, (8, 2)), RNG.uniform(0, 3, (8, 12, 1)))
     hill = [{"kind": "hill", "K": [0.5, 2.0, 8.0]}]
@@ -251,8 +274,7 @@ def test_bilinear_edmdc_with_hill_dictionary_recovers_hill_system():
     fresh = simulate(step, RNG.uniform(0, 5, (3, 2)), RNG.uniform(0, 3, (3, 30, 1)))
     xs, us = scalers(data)  # also exact in standardised coordinates
     est.fit(data, xs, us)
-    assert np.allclose(est.to_koopman(xs, us).predict(fresh.X[:, 0], fresh.U), fresh.X,
-                       atol=1e-7)
+    assert np.allclose(est.to_koopman(xs, us).predict(fresh.X[:, 0], fresh.U), fresh.X, atol=1e-7)
     poly = EDMDc(2, 1, mono, mono, mixed="sep_ux", mixed_inputs=1)  # no Hill: not exact
     poly.fit(data, xs, us)
     assert np.abs(poly.to_koopman(xs, us).predict(fresh.X[:, 0], fresh.U) - fresh.X).max() > 1e-3
@@ -283,10 +305,14 @@ def test_edmdc_save_load_roundtrip(tmp_path):
     system = IFFL(input_low=0, input_high=10, dt=0.2, x0=[0] * 5)
     data = step_inputs(system, n_trajectories=6, n_steps=15, seed=1)
     xs, us = scalers(data)
-    kwargs = {"n_states": 5, "n_inputs": 2,
-              "x_observables": [{"kind": "rbf", "n_centres": 4}, {"kind": "hill", "K": [1.0]}],
-              "u_observables": [{"kind": "legendre", "degree": 2}], "mixed": "sep_ux",
-              "mixed_inputs": 2}
+    kwargs = {
+        "n_states": 5,
+        "n_inputs": 2,
+        "x_observables": [{"kind": "rbf", "n_centres": 4}, {"kind": "hill", "K": [1.0]}],
+        "u_observables": [{"kind": "legendre", "degree": 2}],
+        "mixed": "sep_ux",
+        "mixed_inputs": 2,
+    }
     est = EDMDc(**kwargs)
     est.fit(data, xs, us)
     save_model(est, xs, us, tmp_path / "m.pt", kwargs)
@@ -295,14 +321,22 @@ def test_edmdc_save_load_roundtrip(tmp_path):
     assert np.array_equal(a, b)
 
 
-@pytest.mark.parametrize("overrides,key", [
-    (["model=edmdc", "model.x_observables=[{kind: fourier}]"], r"model\.x_observables\[0\]\.kind"),
-    (["model=edmdc_bilinear", "model.mixed=full"], r"model\.mixed"),
-    (["model=dmdc", "model.rank=0"], r"model\.rank"),
-    (["model=edmdc_bilinear", "model.mixed_inputs=0"], r"model\.mixed_inputs"),
-    (["model=edmdc_bilinear_hill", "model.x_observables.0.K=[-1.0]"],
-     r"model\.x_observables\[0\]\.K"),
-])
+@pytest.mark.parametrize(
+    "overrides,key",
+    [
+        (
+            ["model=edmdc", "model.x_observables=[{kind: fourier}]"],
+            r"model\.x_observables\[0\]\.kind",
+        ),
+        (["model=edmdc_bilinear", "model.mixed=full"], r"model\.mixed"),
+        (["model=dmdc", "model.rank=0"], r"model\.rank"),
+        (["model=edmdc_bilinear", "model.mixed_inputs=0"], r"model\.mixed_inputs"),
+        (
+            ["model=edmdc_bilinear_hill", "model.x_observables.0.K=[-1.0]"],
+            r"model\.x_observables\[0\]\.K",
+        ),
+    ],
+)
 def test_bad_baseline_config_names_the_key(overrides, key):
     with pytest.raises(ConfigError, match=rf"^{key}"):
         validate(compose_config(overrides))
@@ -310,10 +344,19 @@ def test_bad_baseline_config_names_the_key(overrides, key):
 
 def test_dmdc_pipeline_run_notes_the_vertex(store, tmp_path):
     """A short model=dmdc job run as a nested child: u* is a vertex and the run says so."""
-    small = ["model=dmdc", "torch_threads=1", "dataset.generator.n_trajectories=12",
-             "dataset.generator.n_steps=30", "dataset.n_val=2", "dataset.n_test=4",
-             "program.n_grid=5", "program.verify.true_grid=9", "program.verify.n_refine=1",
-             "program.verify.n_random=2", "tracking.log_model=false"]
+    small = [
+        "model=dmdc",
+        "torch_threads=1",
+        "dataset.generator.n_trajectories=12",
+        "dataset.generator.n_steps=30",
+        "dataset.n_val=2",
+        "dataset.n_test=4",
+        "program.n_grid=5",
+        "program.verify.true_grid=9",
+        "program.verify.n_refine=1",
+        "program.verify.n_random=2",
+        "tracking.log_model=false",
+    ]
     with parent_run(store, "baselines", "parent") as parent:
         status, run = parent.run_job(small, "dmdc")
         other = program_target(compose_config(small), job_model(store, run.info.run_id), "x0")
@@ -321,9 +364,12 @@ def test_dmdc_pipeline_run_notes_the_vertex(store, tmp_path):
     client = mlflow.MlflowClient(store)
     assert client.get_run(parent.run_id).info.status == "FINISHED"
     assert run.data.tags["mlflow.parentRunId"] == parent.run_id
-    path = mlflow.artifacts.download_artifacts(run_id=run.info.run_id,
-                                               artifact_path="programming.json",
-                                               tracking_uri=store, dst_path=str(tmp_path))
+    path = mlflow.artifacts.download_artifacts(
+        run_id=run.info.run_id,
+        artifact_path="programming.json",
+        tracking_uri=store,
+        dst_path=str(tmp_path),
+    )
     with open(path) as fh:
         prog = json.load(fh)
     u = np.array(prog["u_star"])

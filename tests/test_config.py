@@ -72,8 +72,14 @@ def test_sweep_precheck_composes_each_job_as_hydra_does():
     from ssprog.cli import CONF_DIR
     from ssprog.config.precheck import compose_jobs, first_error, job_overrides
 
-    args = ["model=deepdmd,deepdmd_sep_ux", "seed=0,1", "trainer.max_epochs=3",
-            "++program.n_best=2", "experiment=tiny", "dataset.n_test=3"]
+    args = [
+        "model=deepdmd,deepdmd_sep_ux",
+        "seed=0,1",
+        "trainer.max_epochs=3",
+        "++program.n_best=2",
+        "experiment=tiny",
+        "dataset.n_test=3",
+    ]
     jobs = job_overrides(args, multirun=True)
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):

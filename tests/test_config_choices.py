@@ -12,8 +12,18 @@ from omegaconf import OmegaConf
 from ssprog.cli import CONF_DIR
 from ssprog.config.validate import ConfigError, validate
 
-GROUPS = ("system", "dataset", "model", "optimizer", "scheduler", "trainer", "program",
-          "tracking", "experiment", "search")
+GROUPS = (
+    "system",
+    "dataset",
+    "model",
+    "optimizer",
+    "scheduler",
+    "trainer",
+    "program",
+    "tracking",
+    "experiment",
+    "search",
+)
 
 
 def choices() -> list[tuple[str, str]]:
@@ -52,8 +62,9 @@ def test_the_smoke_preset_combines_with_every_model(model):
 
 
 def test_the_smoke_preset_combines_with_measured_data(tmp_path):
-    cfg = compose_config(["experiment=tiny", "dataset=csv",
-                          f"dataset.generator.path={tmp_path}/no.csv"])
+    cfg = compose_config(
+        ["experiment=tiny", "dataset=csv", f"dataset.generator.path={tmp_path}/no.csv"]
+    )
     assert cfg.trainer.max_epochs == compose_config(["experiment=tiny"]).trainer.max_epochs
     with pytest.raises(ConfigError, match="dataset.generator.path"):  # the file is checked
         validate(cfg)

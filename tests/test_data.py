@@ -12,8 +12,9 @@ from ssprog.systems import IFFL
 
 @pytest.fixture
 def data():
-    return step_inputs(IFFL(input_low=0, input_high=10, dt=0.2), n_trajectories=20,
-                       n_steps=100, seed=1)
+    return step_inputs(
+        IFFL(input_low=0, input_high=10, dt=0.2), n_trajectories=20, n_steps=100, seed=1
+    )
 
 
 def test_step_inputs_shapes_ranges_and_seed(data):
@@ -58,8 +59,9 @@ def test_windows_and_datamodule(data):
     xs, us = windows(data, 30)
     assert xs.shape == (20 * 70, 31, 5) and us.shape == (20 * 70, 30, 2)
     sc, su = Standardizer.fit(data.X), Standardizer.fit(data.U)
-    dm = TrajectoryDataModule(data, data.subset([0, 1]), data.subset([2]), sc, su, window=30,
-                              batch_size=64)
+    dm = TrajectoryDataModule(
+        data, data.subset([0, 1]), data.subset([2]), sc, su, window=30, batch_size=64
+    )
     z, v = next(iter(dm.train_dataloader()))
     assert z.shape == (64, 31, 5) and v.shape == (64, 30, 2)
     zv, vv, xv = next(iter(dm.val_dataloader()))

@@ -19,8 +19,9 @@ MONO = [{"kind": "monomials", "degree": 2}]
 
 def fitted_net() -> tuple[DeepKoopman, Standardizer, Standardizer]:
     torch.manual_seed(0)
-    net = DeepKoopman(3, 2, n_lift_x=4, n_lift_u=3, width=8, depth=1, x_observables=HILL,
-                      u_observables=MONO)
+    net = DeepKoopman(
+        3, 2, n_lift_x=4, n_lift_u=3, width=8, depth=1, x_observables=HILL, u_observables=MONO
+    )
     xs = Standardizer(np.array([1.0, 2.0, 3.0]), np.array([2.0, 1.0, 0.5]))
     us = Standardizer(np.array([5.0, 5.0]), np.array([3.0, 3.0]))
     rng = np.random.default_rng(0)
@@ -61,28 +62,48 @@ def test_bad_dictionary_spec_names_the_key():
 
 def test_saved_model_keeps_the_fitted_dictionary(tmp_path):
     net, xs, us = fitted_net()
-    kwargs = {"n_states": 3, "n_inputs": 2, "n_lift_x": 4, "n_lift_u": 3, "width": 8,
-              "depth": 1, "x_observables": HILL, "u_observables": MONO}
+    kwargs = {
+        "n_states": 3,
+        "n_inputs": 2,
+        "n_lift_x": 4,
+        "n_lift_u": 3,
+        "width": 8,
+        "depth": 1,
+        "x_observables": HILL,
+        "u_observables": MONO,
+    }
     save_model(net, xs, us, tmp_path / "m.pt", kwargs)
     again, xs2, us2 = load_estimator(tmp_path / "m.pt")
     z = torch.randn(5, 3)
     torch.testing.assert_close(again.psi_x(z), net.psi_x(z))
     x0, U = np.ones((2, 3)), np.full((2, 4, 2), 3.0)
-    np.testing.assert_allclose(again.to_koopman(xs2, us2).predict(x0, U),
-                               net.to_koopman(xs, us).predict(x0, U))
+    np.testing.assert_allclose(
+        again.to_koopman(xs2, us2).predict(x0, U), net.to_koopman(xs, us).predict(x0, U)
+    )
 
 
 def test_tiny_pipeline_trains_and_programs_with_fixed_dictionaries(tiny, store, tmp_path):
-    err = run_job(compose_config([*tiny, "model.mixed=sep_ux", "tracking.log_model=false",
-                                  "model.x_observables=[{kind:hill,K:[1.0]}]",
-                                  "model.u_observables=[{kind:monomials,degree:3}]"]))
+    err = run_job(
+        compose_config(
+            [
+                *tiny,
+                "model.mixed=sep_ux",
+                "tracking.log_model=false",
+                "model.x_observables=[{kind:hill,K:[1.0]}]",
+                "model.u_observables=[{kind:monomials,degree:3}]",
+            ]
+        )
+    )
     assert np.isfinite(err)
     client = mlflow.MlflowClient(store)
     (run,) = client.search_runs([client.get_experiment_by_name("ssprog").experiment_id])
     assert run.info.status == "FINISHED" and np.isfinite(run.data.metrics["regret"])
-    path = mlflow.artifacts.download_artifacts(run_id=run.info.run_id,
-                                               artifact_path="model/koopman.pt",
-                                               tracking_uri=store, dst_path=str(tmp_path))
+    path = mlflow.artifacts.download_artifacts(
+        run_id=run.info.run_id,
+        artifact_path="model/koopman.pt",
+        tracking_uri=store,
+        dst_path=str(tmp_path),
+    )
     blob = torch.load(path, weights_only=True)
     state = blob["state"]
     assert bool(state["observables_fitted"])  # Hill fitted to the physical units of the data

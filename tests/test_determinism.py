@@ -14,8 +14,9 @@ from ssprog.pipeline import run_job
 
 def _weights(store: str, run_id: str) -> dict[str, torch.Tensor]:
     with tempfile.TemporaryDirectory() as tmp:
-        path = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path="model/koopman.pt",
-                                                   tracking_uri=store, dst_path=tmp)
+        path = mlflow.artifacts.download_artifacts(
+            run_id=run_id, artifact_path="model/koopman.pt", tracking_uri=store, dst_path=tmp
+        )
         return torch.load(path, weights_only=True)["state"]
 
 
@@ -26,10 +27,18 @@ def test_two_runs_with_the_same_seed_agree_exactly(tiny, store):
     first, second = sorted(runs(store), key=lambda r: r.info.start_time)
     assert first.info.status == second.info.status == "FINISHED"
     # wall-clock timings are the only metrics allowed to differ
-    m1, m2 = ({k: v for k, v in r.data.metrics.items() if not k.startswith("time_")}
-              for r in (first, second))
-    assert {"train_loss", "val_multistep_rel_err", "test_multistep_rel_err", "regret",
-            "u_star_0", "u_star_1"} <= set(m1)
+    m1, m2 = (
+        {k: v for k, v in r.data.metrics.items() if not k.startswith("time_")}
+        for r in (first, second)
+    )
+    assert {
+        "train_loss",
+        "val_multistep_rel_err",
+        "test_multistep_rel_err",
+        "regret",
+        "u_star_0",
+        "u_star_1",
+    } <= set(m1)
     assert m1 == m2  # exact equality, not a tolerance
     p1, p2 = (load_json(store, r.info.run_id, "programming.json") for r in (first, second))
     assert p1["u_star"] == p2["u_star"] and p1["regret"] == p2["regret"]
@@ -37,6 +46,8 @@ def test_two_runs_with_the_same_seed_agree_exactly(tiny, store):
     assert w1.keys() == w2.keys() and all(torch.equal(w1[k], w2[k]) for k in w1)
     # the per-epoch history too
     client = mlflow.MlflowClient(store)
-    h1, h2 = ([(m.step, m.value) for m in client.get_metric_history(r.info.run_id, "train_loss")]
-              for r in (first, second))
+    h1, h2 = (
+        [(m.step, m.value) for m in client.get_metric_history(r.info.run_id, "train_loss")]
+        for r in (first, second)
+    )
     assert h1 == h2 and len(h1) == 3

@@ -31,9 +31,11 @@ from ssprog.verification import NoSteadyState
 
 def at_epoch_start(monkeypatch, epoch: int, action) -> None:
     """Run ``action(lit_module)`` at the start of training epoch ``epoch`` and later ones."""
+
     def hook(self: KoopmanLitModule) -> None:
         if self.current_epoch >= epoch:
             action(self)
+
     monkeypatch.setattr(KoopmanLitModule, "on_train_epoch_start", hook)
 
 
@@ -49,6 +51,7 @@ def poison_validation_rollouts(monkeypatch, poisoned, calls: list | None = None)
                 calls.append(1)
             out = out * float("inf")
         return out
+
     monkeypatch.setattr(DeepKoopman, "rollout", rollout)
 
 
@@ -60,24 +63,30 @@ def assert_no_result(run, store) -> None:
 
 # ---- divergent training -----------------------------------------------------------------------
 
+
 def test_huge_learning_rate_stops_at_once(tiny, store):
     with pytest.raises(TrainingDiverged, match="non-finite training loss at epoch 0"):
         run_job(compose_config([*tiny, *FAST, "optimizer.lr=1e6"]))
     run = only_run(store)
     assert run.info.status == "FAILED"
-    assert run.data.tags["error"].startswith("TrainingDiverged: non-finite training loss at "
-                                             "epoch 0 (step ")
+    assert run.data.tags["error"].startswith(
+        "TrainingDiverged: non-finite training loss at epoch 0 (step "
+    )
     assert {"config.yaml", "split.json"} <= artifacts(store, run.info.run_id)
     assert_no_result(run, store)
 
 
-@pytest.mark.parametrize("what, patience, message, calls", [
-    ("loss", 3, "non-finite training loss at epoch 1", 1),
-    ("predictions", 1, "non-finite validation multi-step error at epoch 1", 1),
-    ("predictions", 2, "non-finite validation multi-step error in epochs 1-2", 2),
-])
-def test_divergence_after_an_epoch_keeps_what_was_logged(tiny, store, monkeypatch, what,
-                                                         patience, message, calls):
+@pytest.mark.parametrize(
+    "what, patience, message, calls",
+    [
+        ("loss", 3, "non-finite training loss at epoch 1", 1),
+        ("predictions", 1, "non-finite validation multi-step error at epoch 1", 1),
+        ("predictions", 2, "non-finite validation multi-step error in epochs 1-2", 2),
+    ],
+)
+def test_divergence_after_an_epoch_keeps_what_was_logged(
+    tiny, store, monkeypatch, what, patience, message, calls
+):
     """NaN loss from epoch 1 on stops training at once; exploding multi-step predictions stop
     it after trainer.diverge_patience epochs in a row. The run is FAILED naming the epochs, and
     epoch 0's metrics and checkpoint are kept."""
@@ -92,14 +101,19 @@ def test_divergence_after_an_epoch_keeps_what_was_logged(tiny, store, monkeypatc
                 poisoned_calls.append(1)
                 terms = {**terms, "loss": terms["loss"] * float("nan")}
             return terms
+
         monkeypatch.setattr(DeepKoopman, "loss", loss)
     else:
-        poison_validation_rollouts(monkeypatch, lambda net: getattr(net, "_poisoned", False),
-                                   poisoned_calls)
+        poison_validation_rollouts(
+            monkeypatch, lambda net: getattr(net, "_poisoned", False), poisoned_calls
+        )
 
     with pytest.raises(TrainingDiverged, match=message):
-        run_job(compose_config([*tiny, *FAST, f"trainer.diverge_patience={patience}",
-                                "trainer.max_epochs=4"]))
+        run_job(
+            compose_config(
+                [*tiny, *FAST, f"trainer.diverge_patience={patience}", "trainer.max_epochs=4"]
+            )
+        )
     assert len(poisoned_calls) == calls  # stopped at the first (patience-th) non-finite value
     run = only_run(store)
     rid = run.info.run_id
@@ -115,8 +129,9 @@ def test_divergence_after_an_epoch_keeps_what_was_logged(tiny, store, monkeypatc
 def test_overflowing_rollouts_in_one_epoch_do_not_fail_the_run(tiny, store, monkeypatch):
     """Validation rollouts that overflow in epoch 0 only (an untrained model) are logged as
     inf and training goes on; the best checkpoint is a later, finite epoch."""
-    at_epoch_start(monkeypatch, 0, lambda lit: setattr(lit.net, "_poisoned",
-                                                       lit.current_epoch == 0))
+    at_epoch_start(
+        monkeypatch, 0, lambda lit: setattr(lit.net, "_poisoned", lit.current_epoch == 0)
+    )
     poison_validation_rollouts(monkeypatch, lambda net: getattr(net, "_poisoned", False))
     run_job(compose_config([*tiny, *FAST]))
     run = only_run(store)
@@ -137,10 +152,14 @@ def test_rollouts_that_overflow_in_every_epoch_fail_the_run(tiny, store, monkeyp
 
 # ---- the learned model breaks the paper's Assumption 2 -------------------------------------
 
-@pytest.mark.parametrize("scale, reason", [
-    (1.0, "Assumption 2 fails: Kx has an eigenvalue at 1+0j (distance to 1: 0)"),
-    (1.5, "learned model is unstable: spectral radius of Kx is 1.5"),
-])
+
+@pytest.mark.parametrize(
+    "scale, reason",
+    [
+        (1.0, "Assumption 2 fails: Kx has an eigenvalue at 1+0j (distance to 1: 0)"),
+        (1.5, "learned model is unstable: spectral radius of Kx is 1.5"),
+    ],
+)
 def test_model_breaking_assumption2_reports_no_u_star(store, monkeypatch, scale, reason):
     original = DMDc.to_koopman
 
@@ -148,6 +167,7 @@ def test_model_breaking_assumption2_reports_no_u_star(store, monkeypatch, scale,
         model = original(self, x_scaler, u_scaler)
         model.Kx = scale * torch.eye(model.n_lift, dtype=torch.float64)
         return model
+
     monkeypatch.setattr(DMDc, "to_koopman", broken)
     with pytest.raises(AssumptionViolation, match=re.escape(reason)):
         run_job(compose_config([*DMDC, f"tracking.tracking_uri={store}"]))
@@ -166,16 +186,26 @@ def test_bilinear_model_unstable_everywhere_in_the_box_gives_no_u_star():
     model = _random_model(3, "sep_ux")
     model.Kx = model.Kx * (1.6 / 0.7)  # rho(Kx) = 1.6; the mixed term is small
     ss = SteadyStateMap(model)
-    corners = torch.tensor([[0.0, 0.0], [0.0, 10.0], [10.0, 0.0], [10.0, 10.0], [5.0, 5.0]],
-                           dtype=torch.float64)
+    corners = torch.tensor(
+        [[0.0, 0.0], [0.0, 10.0], [10.0, 0.0], [10.0, 10.0], [5.0, 5.0]], dtype=torch.float64
+    )
     assert bool((ss.spectral_radius(corners) > 1).all())
-    with pytest.raises(AssumptionViolation, match="no feasible input: .* the model is unstable "
-                                                  "everywhere tried in the box, no u. is reported"):
-        solve_program(ss, TargetState(2, "max"), [(0.0, 10.0), (0.0, 10.0)],
-                      constraints=ss.constraints(0.0), n_grid=5)
+    with pytest.raises(
+        AssumptionViolation,
+        match="no feasible input: .* the model is unstable "
+        "everywhere tried in the box, no u. is reported",
+    ):
+        solve_program(
+            ss,
+            TargetState(2, "max"),
+            [(0.0, 10.0), (0.0, 10.0)],
+            constraints=ss.constraints(0.0),
+            n_grid=5,
+        )
 
 
 # ---- the true ODE at u*: no steady state, or out of the physical domain ---------------------
+
 
 class _Draining(IFFL):
     """IFFL with a constant outflow of x3: x3 goes negative (leaves the physical domain)."""
@@ -186,12 +216,14 @@ class _Draining(IFFL):
         return out
 
 
-@pytest.mark.parametrize("fault, reason", [
-    ("slow", "no steady state reached under u="),
-    ("negative", "true system left the physical domain"),
-])
-def test_true_system_failing_at_u_star_is_reported_not_as_regret(store, monkeypatch, fault,
-                                                                 reason):
+@pytest.mark.parametrize(
+    "fault, reason",
+    [
+        ("slow", "no steady state reached under u="),
+        ("negative", "true system left the physical domain"),
+    ],
+)
+def test_true_system_failing_at_u_star_is_reported_not_as_regret(store, monkeypatch, fault, reason):
     """The model and u* are fine; the true system at u* is not: reported, never a regret."""
     real = pipeline.steady_state_or_raise
     calls = []
@@ -202,9 +234,15 @@ def test_true_system_failing_at_u_star_is_reported_not_as_regret(store, monkeypa
             return real(system, u, x0, tol=tol, max_time=max_time)
         if fault == "slow":
             return real(system, u, x0, tol=tol, max_time=system.dt)
-        bad = _Draining(params=system.params, input_low=system.input_low,
-                        input_high=system.input_high, dt=system.dt, x0=system.x0)
+        bad = _Draining(
+            params=system.params,
+            input_low=system.input_low,
+            input_high=system.input_high,
+            dt=system.dt,
+            x0=system.x0,
+        )
         return real(bad, u, x0, tol=tol, max_time=max_time)
+
     monkeypatch.setattr(pipeline, "steady_state_or_raise", at_u_star)
     with pytest.raises(NoSteadyState, match=reason):
         run_job(compose_config([*DMDC, f"tracking.tracking_uri={store}"]))
@@ -222,17 +260,20 @@ def test_true_system_failing_at_u_star_is_reported_not_as_regret(store, monkeypa
 def test_true_system_without_steady_state_fails_before_training(store):
     """The premise check: a system that does not settle within max_time fails at stage 0."""
     with pytest.raises(NoSteadyState, match="within 0.4 time units"):
-        run_job(compose_config([*DMDC, f"tracking.tracking_uri={store}",
-                                "program.verify.max_time=0.4"]))
+        run_job(
+            compose_config([*DMDC, f"tracking.tracking_uri={store}", "program.verify.max_time=0.4"])
+        )
     run = only_run(store)
     assert run.info.status == "FAILED" and "no steady state reached" in run.data.tags["error"]
-    assert load_json(store, run.info.run_id, "programming.json")["status"] == \
-        "no steady state reached"
+    assert (
+        load_json(store, run.info.run_id, "programming.json")["status"] == "no steady state reached"
+    )
     assert "model/koopman.pt" not in artifacts(store, run.info.run_id)
     assert_no_result(run, store)
 
 
 # ---- interruption, then resume into the same run -------------------------------------------
+
 
 def _interrupt(how: str):
     def action(lit):
@@ -240,14 +281,17 @@ def _interrupt(how: str):
             os.kill(os.getpid(), signal.SIGTERM)
         else:
             raise KeyboardInterrupt
+
     return action
 
 
 def test_sigterm_marks_the_run_killed_and_keeps_the_checkpoint(tiny, store, monkeypatch):
     at_epoch_start(monkeypatch, 2, _interrupt("sigterm"))
     # as in an interactive shell (a background job may start with SIGINT ignored)
-    handlers = signal.signal(signal.SIGINT, signal.default_int_handler), \
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    handlers = (
+        signal.signal(signal.SIGINT, signal.default_int_handler),
+        signal.signal(signal.SIGTERM, signal.SIG_DFL),
+    )
     try:
         with pytest.raises(KeyboardInterrupt):
             run_job(compose_config([*tiny, *FAST]))
@@ -268,8 +312,11 @@ def test_ctrl_c_then_resume_continues_the_same_run(tiny, store, monkeypatch):
     # validation error made worse each epoch: the best epoch is 0, the last one 1, and the
     # resume must start from the last
     original = KoopmanLitModule.multistep_error
-    monkeypatch.setattr(KoopmanLitModule, "multistep_error",
-                        lambda self, *batch: original(self, *batch) + self.current_epoch)
+    monkeypatch.setattr(
+        KoopmanLitModule,
+        "multistep_error",
+        lambda self, *batch: original(self, *batch) + self.current_epoch,
+    )
     with pytest.raises(KeyboardInterrupt):
         run_job(compose_config([*tiny, *FAST]))
     run = only_run(store)
@@ -315,8 +362,9 @@ def test_sigkill_leaves_a_checkpoint_to_resume_from(tiny, store, tmp_path):
     the last checkpoint was copied into the run after every epoch, so it resumes."""
     overrides = [*tiny, *FAST, "trainer.max_epochs=6"]
     script = KILL_AT_EPOCH.format(tests=str(Path(__file__).parent), overrides=overrides)
-    proc = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True,
-                          text=True, timeout=300)
+    proc = subprocess.run(
+        [sys.executable, "-c", script], cwd=tmp_path, capture_output=True, text=True, timeout=300
+    )
     assert proc.returncode == -signal.SIGKILL, proc.stderr[-2000:]
     run = only_run(store)
     rid = run.info.run_id

@@ -16,10 +16,20 @@ from ssprog.systems import IFFL
 
 # experiment=tiny also sizes the step-input generator, so the measured-data jobs spell out
 # the rest of it
-SMALL = ["trainer=tiny", "model.n_lift_x=4", "model.n_lift_u=2", "model.width=16",
-         "model.depth=1", "model.horizon=5", "optimizer.lr=3e-3", "program.n_grid=5",
-         "program.verify.true_grid=9", "program.verify.n_refine=1", "program.verify.n_random=3",
-         "torch_threads=1"]
+SMALL = [
+    "trainer=tiny",
+    "model.n_lift_x=4",
+    "model.n_lift_u=2",
+    "model.width=16",
+    "model.depth=1",
+    "model.horizon=5",
+    "optimizer.lr=3e-3",
+    "program.n_grid=5",
+    "program.verify.true_grid=9",
+    "program.verify.n_refine=1",
+    "program.verify.n_random=3",
+    "torch_threads=1",
+]
 
 
 @pytest.fixture
@@ -88,16 +98,24 @@ def test_bad_file_fails_validation_before_any_run(csv_file, tmp_path, small):
     cfg = compose_config([*small, "dataset=csv", f"dataset.generator.path={bad}"])
     with pytest.raises(ConfigError, match=r"dataset.generator.path: .*missing columns \['u0'\]"):
         validate(cfg)
-    cfg = compose_config([*small, "dataset=csv", f"dataset.generator.path={path}",
-                          "dataset.n_test=11"])
+    cfg = compose_config(
+        [*small, "dataset=csv", f"dataset.generator.path={path}", "dataset.n_test=11"]
+    )
     with pytest.raises(ConfigError, match="dataset.n_test"):
         validate(cfg)
 
 
 def test_pipeline_runs_on_measured_data(csv_file, small, store):
     _, path = csv_file
-    cfg = compose_config([*small, "dataset=csv", f"dataset.generator.path={path}",
-                          "dataset.n_val=2", "dataset.n_test=4"])
+    cfg = compose_config(
+        [
+            *small,
+            "dataset=csv",
+            f"dataset.generator.path={path}",
+            "dataset.n_val=2",
+            "dataset.n_test=4",
+        ]
+    )
     assert np.isfinite(run_job(cfg))
     client = mlflow.MlflowClient(store)
     (run,) = client.search_runs([client.get_experiment_by_name("ssprog").experiment_id])

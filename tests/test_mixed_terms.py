@@ -28,10 +28,18 @@ def scalar_model(form: str, Kx, Ku, Kxu, lift_x=None, lift_xu=None) -> KoopmanMo
     """A 1-state, 1-input model with psi_u(v) = [v, 1] and identity scalers."""
     one = Standardizer.identity(1)
     return KoopmanModel(
-        Kx=torch.tensor(Kx, dtype=T), Ku=torch.tensor(Ku, dtype=T),
-        Kxu=torch.tensor(Kxu, dtype=T), lift_x=lift_x or (lambda z: z),
-        lift_u=lambda v: torch.cat([v, torch.ones_like(v)], -1), lift_xu=lift_xu,
-        x_scaler=one, u_scaler=one, n_states=1, n_inputs=1, mixed=form)
+        Kx=torch.tensor(Kx, dtype=T),
+        Ku=torch.tensor(Ku, dtype=T),
+        Kxu=torch.tensor(Kxu, dtype=T),
+        lift_x=lift_x or (lambda z: z),
+        lift_u=lambda v: torch.cat([v, torch.ones_like(v)], -1),
+        lift_xu=lift_xu,
+        x_scaler=one,
+        u_scaler=one,
+        n_states=1,
+        n_inputs=1,
+        mixed=form,
+    )
 
 
 def bilinear() -> KoopmanModel:
@@ -44,14 +52,20 @@ def quadratic(sign: float) -> KoopmanModel:
     state); the second observable is predicted as 0, so its re-lift gap is z_e^2."""
     Kxu = np.zeros((2, 4))  # columns: z*v, z*1, z^2*v, z^2*1
     Kxu[0, 2] = sign * 0.05
-    return scalar_model("sep_xu", [[0.5, 0.0], [0.0, 0.0]], [[1.0, 0.0], [0.0, 0.0]], Kxu,
-                        lift_x=lambda z: torch.cat([z, z**2], -1))
+    return scalar_model(
+        "sep_xu",
+        [[0.5, 0.0], [0.0, 0.0]],
+        [[1.0, 0.0], [0.0, 0.0]],
+        Kxu,
+        lift_x=lambda z: torch.cat([z, z**2], -1),
+    )
 
 
 def full_tanh() -> KoopmanModel:
     """full: z+ = 0.5 z + 0.25 tanh(z + u) + 0.1."""
-    return scalar_model("full", [[0.5]], [[0.0, 0.1]], [[0.25]],
-                        lift_xu=lambda z, v: torch.tanh(z + v))
+    return scalar_model(
+        "full", [[0.5]], [[0.0, 0.1]], [[0.25]], lift_xu=lambda z, v: torch.tanh(z + v)
+    )
 
 
 def test_sep_ux_equilibrium_is_the_bilinear_formula():
@@ -103,7 +117,8 @@ def test_sep_xu_implicit_equilibrium_and_its_gradient():
     assert facts["newton_converged"] == 1.0 and facts["newton_residual"] < 1e-10
     # linearisation d z+/dz = 0.5 - 0.1 u z at the equilibrium (the z^2 row is 0)
     assert float(ss.spectral_radius(torch.tensor([v]))) == pytest.approx(
-        abs(0.5 - 0.1 * v * z_e), rel=1e-8)
+        abs(0.5 - 0.1 * v * z_e), rel=1e-8
+    )
     u = torch.tensor([[0.5], [1.0], [3.0]], dtype=T, requires_grad=True)
     assert torch.autograd.gradcheck(ss, (u,))
     assert torch.autograd.gradcheck(ss.spectral_radius, (u[1].detach().requires_grad_(),))
@@ -125,8 +140,9 @@ def test_full_implicit_equilibrium_matches_a_scalar_root():
     assert float(ss.spectral_radius(torch.tensor([1.3]))) == pytest.approx(0.5 + 0.25 * s2)
     facts = ss.implicit_facts(np.array([1.3]))
     assert facts["implicit_dG_dz_norm"] < 1  # a contraction: the root is unique
-    np.testing.assert_allclose(ss.numpy(np.array([[0.0], [5.0]]))[:, 0],
-                               [root(0.0), root(5.0)], atol=1e-12)
+    np.testing.assert_allclose(
+        ss.numpy(np.array([[0.0], [5.0]]))[:, 0], [root(0.0), root(5.0)], atol=1e-12
+    )
 
 
 def test_implicit_solve_reports_non_convergence():
@@ -141,18 +157,19 @@ def test_implicit_solve_reports_non_convergence():
         ss_few(torch.tensor([2.0]))
 
 
-@pytest.mark.parametrize("form,k", [("sep_ux", None), ("sep_ux", 2), ("sep_xu", None),
-                                    ("sep_xu", 3), ("full", None)])
+@pytest.mark.parametrize(
+    "form,k", [("sep_ux", None), ("sep_ux", 2), ("sep_xu", None), ("sep_xu", 3), ("full", None)]
+)
 def test_network_steady_state_is_a_fixed_point_of_its_step(form, k):
     torch.manual_seed(0)
-    net = DeepKoopman(3, 2, n_lift_x=4, n_lift_u=3, width=8, depth=1, mixed=form,
-                      mixed_inputs=k)
+    net = DeepKoopman(3, 2, n_lift_x=4, n_lift_u=3, width=8, depth=1, mixed=form, mixed_inputs=k)
     with torch.no_grad():
         net.Kx.mul_(0.5)
         net.Ku.normal_(0, 0.3)
         net.Kxu.normal_(0, 0.02)
-    km = net.to_koopman(Standardizer(np.ones(3), 2 * np.ones(3)),
-                        Standardizer(np.full(2, 5.0), np.full(2, 3.0)))
+    km = net.to_koopman(
+        Standardizer(np.ones(3), 2 * np.ones(3)), Standardizer(np.full(2, 5.0), np.full(2, 3.0))
+    )
     ss = SteadyStateMap(km)
     u = torch.tensor([[1.0, 2.0], [7.0, 4.0]], dtype=T)
     psi = ss.lifted(u)
@@ -162,8 +179,13 @@ def test_network_steady_state_is_a_fixed_point_of_its_step(form, k):
     z0, v = torch.randn(2, 3), torch.randn(2, 4, 2)
     with torch.no_grad():
         ref = net.rollout(z0, v).double()
-    pred = torch.as_tensor(km.x_scaler.transform(km.predict(
-        km.x_scaler.inverse(z0.double().numpy()), km.u_scaler.inverse(v.double().numpy()))))
+    pred = torch.as_tensor(
+        km.x_scaler.transform(
+            km.predict(
+                km.x_scaler.inverse(z0.double().numpy()), km.u_scaler.inverse(v.double().numpy())
+            )
+        )
+    )
     torch.testing.assert_close(pred[:, 1:], ref, atol=1e-4, rtol=1e-4)
 
 
@@ -173,8 +195,19 @@ def test_stability_penalty_bounds_the_bilinear_spectral_radius():
     rho = torch.linalg.eigvals(A).abs().amax(-1)
     bound = spectral_bound(A, squarings=8)
     assert torch.all(bound >= rho - 1e-9) and torch.all(bound <= 1.05 * rho)
-    net = DeepKoopman(3, 2, n_lift_x=2, n_lift_u=2, width=8, depth=1, mixed="sep_ux",
-                      mixed_inputs=2, horizon=3, stability_weight=1.0, stability_radius=0.97)
+    net = DeepKoopman(
+        3,
+        2,
+        n_lift_x=2,
+        n_lift_u=2,
+        width=8,
+        depth=1,
+        mixed="sep_ux",
+        mixed_inputs=2,
+        horizon=3,
+        stability_weight=1.0,
+        stability_radius=0.97,
+    )
     z, v = torch.randn(4, 4, 3), 3 * torch.randn(4, 3, 2)
     assert float(net.loss(z, v)["stability"]) == 0.0  # Kxu = 0: A = Kx = 0.9 I + noise
     with torch.no_grad():
@@ -210,8 +243,11 @@ def test_program_keys_are_validated(tiny):
 
 
 def test_tiny_pipeline_with_sep_ux_logs_stability_and_consistency(tiny, store, tmp_path):
-    err = run_job(compose_config([*tiny, "model.mixed=sep_ux", "model.mixed_inputs=2",
-                                  "tracking.log_model=false"]))
+    err = run_job(
+        compose_config(
+            [*tiny, "model.mixed=sep_ux", "model.mixed_inputs=2", "tracking.log_model=false"]
+        )
+    )
     assert np.isfinite(err)
     client = mlflow.MlflowClient(store)
     (run,) = client.search_runs([client.get_experiment_by_name("ssprog").experiment_id])
@@ -219,9 +255,12 @@ def test_tiny_pipeline_with_sep_ux_logs_stability_and_consistency(tiny, store, t
     assert run.info.status == "FINISHED" and run.data.params["model.mixed"] == "sep_ux"
     assert m["spectral_radius_at_u_star"] <= 1 - 0.01 + 1e-8
     assert m["stability_constraint_slack"] >= -1e-8 and np.isfinite(m["relift_gap"])
-    path = mlflow.artifacts.download_artifacts(run_id=run.info.run_id,
-                                               artifact_path="programming.json",
-                                               tracking_uri=store, dst_path=str(tmp_path))
+    path = mlflow.artifacts.download_artifacts(
+        run_id=run.info.run_id,
+        artifact_path="programming.json",
+        tracking_uri=store,
+        dst_path=str(tmp_path),
+    )
     with open(path) as fh:
         prog = json.load(fh)
     assert prog["status"] == "ok" and "spectral_radius_at_u_star" in prog

@@ -22,8 +22,17 @@ STD = np.linspace(0.5, 3.0, 11)
 
 def _model(mixed: str = "none", conserve: bool = True) -> DeepKoopman:
     torch.manual_seed(0)
-    net = DeepKoopman(11, 2, n_lift_x=6, n_lift_u=3, width=16, depth=1, mixed=mixed,
-                      mixed_inputs=2, conserve=conserve).double()
+    net = DeepKoopman(
+        11,
+        2,
+        n_lift_x=6,
+        n_lift_u=3,
+        width=16,
+        depth=1,
+        mixed=mixed,
+        mixed_inputs=2,
+        conserve=conserve,
+    ).double()
     with torch.no_grad():  # a non-trivial K_xu, as after training
         if net.Kxu is not None:
             net.Kxu.normal_(0, 0.05)
@@ -107,8 +116,16 @@ def _linear_rest_data(n: int = 6) -> tuple[np.ndarray, np.ndarray]:
 def test_rest_loss_is_zero_at_the_true_steady_states_and_trains_them(mixed):
     z, v = _linear_rest_data()
     torch.manual_seed(0)
-    net = DeepKoopman(3, 2, n_lift_x=0, n_lift_u=0, input_constant=False, mixed=mixed,
-                      mixed_inputs=2, rest_weight=1.0).double()
+    net = DeepKoopman(
+        3,
+        2,
+        n_lift_x=0,
+        n_lift_u=0,
+        input_constant=False,
+        mixed=mixed,
+        mixed_inputs=2,
+        rest_weight=1.0,
+    ).double()
     net.set_rest_states(z, v)
     with torch.no_grad():
         net.Kx.copy_(0.5 * torch.eye(3))
@@ -124,8 +141,9 @@ def test_rest_loss_is_zero_at_the_true_steady_states_and_trains_them(mixed):
         net.rest_loss().backward()
         opt.step()
     assert float(net.rest_loss()) < 1e-3 * before
-    assert "rest" in net.loss(torch.as_tensor(z)[:, None].expand(-1, 3, -1),
-                              torch.as_tensor(v)[:, None].expand(-1, 2, -1))
+    assert "rest" in net.loss(
+        torch.as_tensor(z)[:, None].expand(-1, 3, -1), torch.as_tensor(v)[:, None].expand(-1, 2, -1)
+    )
 
 
 def test_rest_loss_of_a_conserving_model_keeps_each_trajectorys_totals():
@@ -169,8 +187,17 @@ def test_rest_states_and_their_errors():
 
 def test_additive_stability_penalty_pulls_the_spectral_radius_under_its_bound():
     torch.manual_seed(0)
-    net = DeepKoopman(3, 2, n_lift_x=2, n_lift_u=1, width=8, depth=1, stability_weight=1.0,
-                      stability_radius=0.9, multistep_weight=0.0)
+    net = DeepKoopman(
+        3,
+        2,
+        n_lift_x=2,
+        n_lift_u=1,
+        width=8,
+        depth=1,
+        stability_weight=1.0,
+        stability_radius=0.9,
+        multistep_weight=0.0,
+    )
     with torch.no_grad():
         net.Kx.copy_(torch.diag(torch.tensor([1.05, 0.5, 0.3, 0.2, 0.1])))
     z, v = torch.zeros(4, 2, 3), torch.zeros(4, 1, 2)
@@ -190,6 +217,7 @@ def test_additive_stability_penalty_on_the_class_ignores_the_conserved_direction
     km = net.to_koopman(Standardizer(np.zeros(11), STD), Standardizer.identity(2))
     assert np.abs(km.eigenvalues()).max() > 0.999  # the totals: eigenvalue 1
     from ssprog.programming.conservation import class_operator
+
     rho = np.abs(np.linalg.eigvals(class_operator(km, CONSERVATION))).max()
     terms = net.loss(z, v)
     assert 0.5 < rho < 0.999
@@ -204,9 +232,19 @@ def test_linear_stability_penalty_holds_the_bound_where_the_squared_one_leaves_a
     radii = {}
     for penalty in ("squared", "linear"):
         torch.manual_seed(0)
-        net = DeepKoopman(2, 1, n_lift_x=0, n_lift_u=0, width=4, depth=1, horizon=1,
-                          multistep_weight=0.0, stability_weight=1.0, stability_radius=0.95,
-                          stability_penalty=penalty).double()
+        net = DeepKoopman(
+            2,
+            1,
+            n_lift_x=0,
+            n_lift_u=0,
+            width=4,
+            depth=1,
+            horizon=1,
+            multistep_weight=0.0,
+            stability_weight=1.0,
+            stability_radius=0.95,
+            stability_penalty=penalty,
+        ).double()
         A = torch.tensor([[1.05, 0.0], [0.0, 0.5]], dtype=torch.float64)
         x = torch.randn(256, 2, dtype=torch.float64)
         z = torch.stack([x, x @ A.T], 1)

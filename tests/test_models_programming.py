@@ -28,15 +28,32 @@ def linear_model(A, B, bias=None):
     def lift_u(v):
         return v if bias is None else torch.cat([v, torch.ones_like(v[..., :1])], -1)
 
-    return KoopmanModel(Kx=torch.tensor(A), Ku=torch.tensor(Ku), lift_x=lambda z: z,
-                        lift_u=lift_u, x_scaler=Standardizer.identity(n),
-                        u_scaler=Standardizer.identity(m), n_states=n, n_inputs=m)
+    return KoopmanModel(
+        Kx=torch.tensor(A),
+        Ku=torch.tensor(Ku),
+        lift_x=lambda z: z,
+        lift_u=lift_u,
+        x_scaler=Standardizer.identity(n),
+        u_scaler=Standardizer.identity(m),
+        n_states=n,
+        n_inputs=m,
+    )
 
 
 def test_deepdmd_is_state_inclusive_and_loss_has_all_terms():
     torch.manual_seed(0)
-    net = DeepKoopman(3, 2, n_lift_x=4, n_lift_u=3, width=8, depth=1, horizon=5,
-                      multistep_weight=0.5, lambda1=1e-3, lambda2=1e-4)
+    net = DeepKoopman(
+        3,
+        2,
+        n_lift_x=4,
+        n_lift_u=3,
+        width=8,
+        depth=1,
+        horizon=5,
+        multistep_weight=0.5,
+        lambda1=1e-3,
+        lambda2=1e-4,
+    )
     z = torch.randn(7, 6, 3)
     v = torch.randn(7, 5, 2)
     assert torch.equal(net.psi_x(z)[..., :3], z) and net.psi_x(z).shape[-1] == 7
@@ -63,8 +80,10 @@ def test_to_koopman_predict_matches_network_rollout():
     x0, U = np.random.default_rng(0).uniform(0, 5, (4, 3)), np.full((4, 10, 2), 4.0)
     pred = km.predict(x0, U)
     with torch.no_grad():
-        ref = net.rollout(torch.tensor(xs.transform(x0), dtype=torch.float32),
-                          torch.tensor(us.transform(U), dtype=torch.float32)).numpy()
+        ref = net.rollout(
+            torch.tensor(xs.transform(x0), dtype=torch.float32),
+            torch.tensor(us.transform(U), dtype=torch.float32),
+        ).numpy()
     np.testing.assert_allclose(pred[:, 1:], xs.inverse(ref), rtol=1e-4, atol=1e-4)
     np.testing.assert_allclose(pred[:, 0], x0)
 
@@ -96,9 +115,15 @@ def test_program_finds_interior_optimum_with_exact_gradients():
     """x_e = [u0 - (u0 - 1.5)^2 ...]: a lifting with a quadratic input observable."""
     A = np.zeros((1, 1))
     model = KoopmanModel(
-        Kx=torch.tensor(A), Ku=torch.tensor([[3.0, -1.0]]), lift_x=lambda z: z,
-        lift_u=lambda v: torch.cat([v, v**2], -1), x_scaler=Standardizer.identity(1),
-        u_scaler=Standardizer.identity(1), n_states=1, n_inputs=1)
+        Kx=torch.tensor(A),
+        Ku=torch.tensor([[3.0, -1.0]]),
+        lift_x=lambda z: z,
+        lift_u=lambda v: torch.cat([v, v**2], -1),
+        x_scaler=Standardizer.identity(1),
+        u_scaler=Standardizer.identity(1),
+        n_states=1,
+        n_inputs=1,
+    )
     res = solve_program(SteadyStateMap(model), TargetState(0), [(0.0, 10.0)])
     np.testing.assert_allclose(res.u_star, [1.5], atol=1e-6)  # max of 3u - u^2
     assert res.active_bounds == [] and res.j_pred == pytest.approx(2.25)

@@ -11,10 +11,23 @@ from conftest import compose_config
 
 from ssprog.pipeline import run_job
 
-FIGURES = {"prediction_vs_truth.png", "target_under_u_star.png", "steady_state_landscape.png",
-           "eigenvalues.png", "training_curves.png", "error_by_input.png"}
-PROGRAMMING_KEYS = {"target", "u_star", "predicted_steady_state", "true_steady_state_at_u_star",
-                    "true_optimum_u", "true_optimum_value", "regret"}
+FIGURES = {
+    "prediction_vs_truth.png",
+    "target_under_u_star.png",
+    "steady_state_landscape.png",
+    "eigenvalues.png",
+    "training_curves.png",
+    "error_by_input.png",
+}
+PROGRAMMING_KEYS = {
+    "target",
+    "u_star",
+    "predicted_steady_state",
+    "true_steady_state_at_u_star",
+    "true_optimum_u",
+    "true_optimum_value",
+    "regret",
+}
 
 
 def _artifacts(client, run_id, path=""):
@@ -32,19 +45,27 @@ def test_tiny_run_logs_everything(tiny, store, tmp_path):
     (run,) = client.search_runs([client.get_experiment_by_name("ssprog").experiment_id])
     assert run.info.status == "FINISHED"
     m, p = run.data.metrics, run.data.params
-    for key in ("test_multistep_rel_err", "regret", "Kx_spectral_radius", "train_loss",
-                "val_multistep_rel_err", "test_frac_outside_input_hull",
-                "u_star_outside_training_hull"):
+    for key in (
+        "test_multistep_rel_err",
+        "regret",
+        "Kx_spectral_radius",
+        "train_loss",
+        "val_multistep_rel_err",
+        "test_frac_outside_input_hull",
+        "u_star_outside_training_hull",
+    ):
         assert key in m, key
     assert p["model.width"] == "16" and p["system.params.Kd4"] == "5.0"
     assert abs(m["test_multistep_rel_err"] - err) < 1e-12
     arts = set(_artifacts(client, run.info.run_id))
-    assert {"config.yaml", "programming.json", "model/koopman.pt",
-            "checkpoints/best.ckpt"} <= arts
+    assert {"config.yaml", "programming.json", "model/koopman.pt", "checkpoints/best.ckpt"} <= arts
     assert {f"figures/{f}" for f in FIGURES} <= arts
-    local = mlflow.artifacts.download_artifacts(run_id=run.info.run_id,
-                                                artifact_path="programming.json",
-                                                tracking_uri=store, dst_path=str(tmp_path))
+    local = mlflow.artifacts.download_artifacts(
+        run_id=run.info.run_id,
+        artifact_path="programming.json",
+        tracking_uri=store,
+        dst_path=str(tmp_path),
+    )
     with open(local) as fh:
         prog = json.load(fh)
     assert set(prog) >= PROGRAMMING_KEYS

@@ -27,12 +27,25 @@ BOX = {"input_low": [0.01, 0.01], "input_high": [1.0, 1.0], "dt": 5.0, "max_step
 X0 = np.array([1.0, 1.0, 0, 0, 1.0, 0, 0, 0, 1.0, 0, 0])
 U_TEST = np.array([[0.01, 0.01], [1.0, 1.0], [0.3, 0.8], [0.9, 0.05]])
 PROMOTER_TINY = [
-    "experiment=promoter", "dataset.generator.n_trajectories=10", "dataset.generator.n_steps=25",
-    "dataset.n_val=2", "dataset.n_test=2", "model.n_lift_x=4", "model.n_lift_u=2",
-    "model.width=16", "model.depth=1", "model.horizon=5", "trainer=tiny", "program.n_grid=3",
-    "program.verify.true_grid=3", "program.verify.n_refine=0", "program.verify.n_random=2",
-    "program.verify.max_time=50", "system.dt=5.0",  # dt 5: fewer RK4 sub-steps than the preset
-    "tracking.log_model=false", "torch_threads=1",
+    "experiment=promoter",
+    "dataset.generator.n_trajectories=10",
+    "dataset.generator.n_steps=25",
+    "dataset.n_val=2",
+    "dataset.n_test=2",
+    "model.n_lift_x=4",
+    "model.n_lift_u=2",
+    "model.width=16",
+    "model.depth=1",
+    "model.horizon=5",
+    "trainer=tiny",
+    "program.n_grid=3",
+    "program.verify.true_grid=3",
+    "program.verify.n_refine=0",
+    "program.verify.n_random=2",
+    "program.verify.max_time=50",
+    "system.dt=5.0",  # dt 5: fewer RK4 sub-steps than the preset
+    "tracking.log_model=false",
+    "torch_threads=1",
     "model.rest_tol=0.05",  # 25 samples at dt 5 do not reach the preset's 1e-6 rest test
 ]
 
@@ -93,9 +106,16 @@ def _conserving_linear_model() -> tuple[KoopmanModel, np.ndarray, np.ndarray]:
     B = np.array([[0.05, 0.0], [-0.05, 0.0], [0.0, 0.4]])
     ku = np.hstack([B, np.zeros((3, 1))])  # the constant input observable
     lift_u = lambda v: torch.cat([v, torch.ones_like(v[..., :1])], -1)  # noqa: E731
-    model = KoopmanModel(Kx=torch.as_tensor(A), Ku=torch.as_tensor(ku), lift_x=lambda z: z,
-                         lift_u=lift_u, x_scaler=Standardizer.identity(3),
-                         u_scaler=Standardizer.identity(2), n_states=3, n_inputs=2)
+    model = KoopmanModel(
+        Kx=torch.as_tensor(A),
+        Ku=torch.as_tensor(ku),
+        lift_x=lambda z: z,
+        lift_u=lift_u,
+        x_scaler=Standardizer.identity(3),
+        u_scaler=Standardizer.identity(2),
+        n_states=3,
+        n_inputs=2,
+    )
     return model, np.array([[1.0, 1.0, 0.0]]), np.array([[0.6, 0.7, 0.8]])
 
 
@@ -123,9 +143,18 @@ def test_class_steady_state_of_a_conserving_bilinear_model():
     model, C, x0 = _conserving_linear_model()
     B0 = np.array([[-0.1, 0.05, 0.0], [0.1, -0.05, 0.0], [0.0, 0.0, 0.2]])
     kxu = np.hstack([B0, np.zeros((3, 6))])  # u-major blocks: u0, u1, constant
-    bil = KoopmanModel(Kx=model.Kx, Ku=model.Ku, Kxu=torch.as_tensor(kxu), mixed="sep_ux",
-                       lift_x=model.lift_x, lift_u=model.lift_u, x_scaler=model.x_scaler,
-                       u_scaler=model.u_scaler, n_states=3, n_inputs=2)
+    bil = KoopmanModel(
+        Kx=model.Kx,
+        Ku=model.Ku,
+        Kxu=torch.as_tensor(kxu),
+        mixed="sep_ux",
+        lift_x=model.lift_x,
+        lift_u=model.lift_u,
+        x_scaler=model.x_scaler,
+        u_scaler=model.u_scaler,
+        n_states=3,
+        n_inputs=2,
+    )
     ss = ClassSteadyStateMap(bil, C, x0[0])
     assert ss.check_assumptions()["conservation_leak_Kx"] < 1e-12
     u = np.array([[0.5, 2.0], [1.5, 1.0]])
@@ -148,8 +177,9 @@ def test_class_steady_state_of_a_conserving_bilinear_model():
 
 
 def test_tiny_pipeline_on_the_printed_model_fails_with_no_steady_state(store):
-    cfg = compose_config([*PROMOTER_TINY, "system=combinatorial_promoter_printed",
-                          f"tracking.tracking_uri={store}"])
+    cfg = compose_config(
+        [*PROMOTER_TINY, "system=combinatorial_promoter_printed", f"tracking.tracking_uri={store}"]
+    )
     with pytest.raises(NoSteadyState, match="no steady state reached"):
         run_job(cfg)
     client = mlflow.MlflowClient(store)
@@ -194,8 +224,16 @@ def test_ramp_start_and_scale_options_shape_the_input_distribution(scale):
     box); the default rises between two draws (ends skewed high); start=below ends where low
     does but starts anywhere below. log draws cover low doses."""
     system = CombinatorialPromoter(**{**BOX, "dt": 50.0, "max_step": 1.0})
-    kw = dict(n_trajectories=400, n_steps=3, x0_low=0.0, x0_high=1.0, tau_low=1.0, tau_high=2.0,
-              seed=0, input_scale=scale)
+    kw = dict(
+        n_trajectories=400,
+        n_steps=3,
+        x0_low=0.0,
+        x0_high=1.0,
+        tau_low=1.0,
+        tau_high=2.0,
+        seed=0,
+        input_scale=scale,
+    )
     low = ramp_inputs(system, start="low", **kw)
     rand = ramp_inputs(system, **kw)
     slow = ramp_inputs(system, start="low", **{**kw, "tau_low": 1e7, "tau_high": 1e7})
@@ -211,8 +249,11 @@ def test_ramp_start_and_scale_options_shape_the_input_distribution(scale):
     starts = ramp_inputs(system, start="below", **{**kw, "tau_low": 1e7, "tau_high": 1e7}).U[:, 0]
     assert np.allclose(below.U[:, -1], ends_low)
     assert np.all((starts >= 0.01 - 1e-9) & (starts <= below.U[:, -1] + 1e-9))
-    frac = np.log(starts / 0.01) / np.log(ends_low / 0.01) if scale == "log" else \
-        (starts - 0.01) / (ends_low - 0.01)
+    frac = (
+        np.log(starts / 0.01) / np.log(ends_low / 0.01)
+        if scale == "log"
+        else (starts - 0.01) / (ends_low - 0.01)
+    )
     assert 0.4 < frac.mean() < 0.6 and frac.std() > 0.2  # uniform below the end, not all low
     with pytest.raises(ValueError, match="dataset.generator.start"):
         ramp_inputs(system, start="middle", **kw)

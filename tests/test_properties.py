@@ -19,8 +19,7 @@ from ssprog.simulate import rk4
 from ssprog.systems.base import System
 from ssprog.systems.iffl import IFFL
 
-SETTINGS = settings(max_examples=20, deadline=None,
-                    suppress_health_check=[HealthCheck.too_slow])
+SETTINGS = settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 seeds = st.integers(0, 2**32 - 1)
 
 
@@ -44,6 +43,7 @@ def _order(err_h: float, err_h2: float) -> float:
 
 # ---- RK4 is fourth order ---------------------------------------------------------------------
 
+
 @SETTINGS
 @given(seed=seeds, dt=st.floats(0.1, 0.4))
 def test_rk4_is_fourth_order_on_a_linear_system(seed, dt):
@@ -55,8 +55,9 @@ def test_rk4_is_fourth_order_on_a_linear_system(seed, dt):
     sys_, n = Linear(A, B, dt), 5
     T = n * dt
     exact = expm(A * T) @ x0 + np.linalg.solve(A, (expm(A * T) - np.eye(3)) @ B @ u)
-    e1, e2 = (np.abs(rk4(sys_, x0[None], u[None], n, substeps=k)[0, -1] - exact).max()
-              for k in (4, 8))
+    e1, e2 = (
+        np.abs(rk4(sys_, x0[None], u[None], n, substeps=k)[0, -1] - exact).max() for k in (4, 8)
+    )
     assert 3.6 < _order(e1, e2) < 4.4, (e1, e2)
 
 
@@ -78,6 +79,7 @@ def test_rk4_is_fourth_order_on_the_iffl(seed, dt):
 
 # ---- DMDc is exact on linear systems -----------------------------------------------------------
 
+
 @SETTINGS
 @given(seed=seeds, n=st.integers(1, 5), m=st.integers(1, 3), affine=st.booleans())
 def test_dmdc_is_exact_on_linear_systems(seed, n, m, affine):
@@ -92,8 +94,9 @@ def test_dmdc_is_exact_on_linear_systems(seed, n, m, affine):
     X[:, 0] = rng.uniform(-1, 1, (N, n))
     for k in range(T):
         X[:, k + 1] = X[:, k] @ A.T + U[:, k] @ B.T + c
-    data = TrajectoryData(X, U, 1.0, tuple(f"x{i}" for i in range(n)),
-                          tuple(f"u{j}" for j in range(m)))
+    data = TrajectoryData(
+        X, U, 1.0, tuple(f"x{i}" for i in range(n)), tuple(f"u{j}" for j in range(m))
+    )
     est = DMDc(n, m, affine=affine)
     facts = est.fit(data)
     assert facts["fit_rel_residual"] < 1e-10
@@ -105,6 +108,7 @@ def test_dmdc_is_exact_on_linear_systems(seed, n, m, affine):
 
 
 # ---- every steady-state solution satisfies psi = A psi + b ----------------------------------
+
 
 def _random_model(seed: int, form: str) -> KoopmanModel:
     """A stable lifted model with state-inclusive lifts; mixed terms small (contractive)."""
@@ -120,12 +124,15 @@ def _random_model(seed: int, form: str) -> KoopmanModel:
     n_u = m + 2
     n_xu = {"sep_ux": n_u * nl, "sep_xu": nl * n_u, "full": 3}.get(form)
     return KoopmanModel(
-        Kx=Kx, Ku=rand(nl, n_u),
+        Kx=Kx,
+        Ku=rand(nl, n_u),
         lift_x=lambda z: torch.cat([z, torch.tanh(z @ Wx)], -1),
         lift_u=lambda v: torch.cat([v, torch.ones_like(v[..., :1]), torch.sin(v @ Wu)], -1),
         x_scaler=Standardizer(np.full(n, 2.0), np.full(n, 3.0)),
         u_scaler=Standardizer(np.full(m, 5.0), np.full(m, 2.0)),
-        n_states=n, n_inputs=m, mixed=form,
+        n_states=n,
+        n_inputs=m,
+        mixed=form,
         Kxu=None if n_xu is None else rand(nl, n_xu, scale=0.03),
         lift_xu=(lambda z, v: torch.tanh(torch.cat([z, v], -1) @ Wxu)) if form == "full" else None,
     )
@@ -155,7 +162,7 @@ def test_steady_state_satisfies_the_fixed_point_equation(form, seed, u):
     try:
         psi = ss.lifted(u_t)
     except NotConverged:  # an implicit map that is not a contraction here (rare for these
-        assume(False)     # random models; Unsatisfiable if all are): non-convergence has its tests
+        assume(False)  # random models; Unsatisfiable if all are): non-convergence has its tests
     v = model.u_scaler.transform(u_t)
     rhs = psi @ model.Kx.T + _mixed_at(model, psi, v) + model.lift_u(v) @ model.Ku.T
     assert torch.isfinite(psi).all()
@@ -166,9 +173,9 @@ def test_steady_state_satisfies_the_fixed_point_equation(form, seed, u):
 
 # ---- the trajectory split never leaks ----------------------------------------------------------
 
+
 @SETTINGS
-@given(n=st.integers(2, 300), frac_val=st.floats(0, 0.5), frac_test=st.floats(0, 0.5),
-       seed=seeds)
+@given(n=st.integers(2, 300), frac_val=st.floats(0, 0.5), frac_test=st.floats(0, 0.5), seed=seeds)
 def test_split_is_a_disjoint_cover_and_windows_stay_inside_train(n, frac_val, frac_test, seed):
     n_val, n_test = int(frac_val * (n - 1)), int(frac_test * (n - 1))
     if n - n_val - n_test < 1:

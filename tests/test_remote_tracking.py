@@ -33,10 +33,28 @@ def server(tmp_path_factory):
     port = _free_port()
     env = {**os.environ, "MLFLOW_SERVER_ENABLE_JOB_EXECUTION": "false"}
     proc = subprocess.Popen(
-        [sys.executable, "-m", "mlflow", "server", "--host", "127.0.0.1", "--port", str(port),
-         "--backend-store-uri", f"sqlite:///{root / 'server.db'}", "--serve-artifacts",
-         "--artifacts-destination", str(root / "artifacts"), "--workers", "1"],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, start_new_session=True)
+        [
+            sys.executable,
+            "-m",
+            "mlflow",
+            "server",
+            "--host",
+            "127.0.0.1",
+            "--port",
+            str(port),
+            "--backend-store-uri",
+            f"sqlite:///{root / 'server.db'}",
+            "--serve-artifacts",
+            "--artifacts-destination",
+            str(root / "artifacts"),
+            "--workers",
+            "1",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env=env,
+        start_new_session=True,
+    )
     url = f"http://127.0.0.1:{port}"
     try:
         deadline = time.monotonic() + 240
@@ -64,8 +82,19 @@ def remote_sweep(server, tmp_path_factory, request):
     request.addfinalizer(mp.undo)
     sweep_dir = tmp_path_factory.mktemp("sweep")
     mp.chdir(sweep_dir)
-    assert run_ssprog(["-m", *FAST, f"tracking.tracking_uri={url}", "seed=0",
-                       f"hydra.sweep.dir={sweep_dir / 'multirun'}"], mp) == 0
+    assert (
+        run_ssprog(
+            [
+                "-m",
+                *FAST,
+                f"tracking.tracking_uri={url}",
+                "seed=0",
+                f"hydra.sweep.dir={sweep_dir / 'multirun'}",
+            ],
+            mp,
+        )
+        == 0
+    )
     (parent,), (child,) = runs_by_kind(url)
     return url, artifacts, parent, child
 
@@ -75,20 +104,42 @@ def test_runs_and_artifacts_go_to_the_remote_server(remote_sweep, tmp_path):
     assert parent.info.status == child.info.status == "FINISHED"
     assert child.data.tags["mlflow.parentRunId"] == parent.info.run_id
     assert child.info.artifact_uri.startswith("mlflow-artifacts:")  # served, not a local path
-    stored = {p.relative_to(artifacts).as_posix().split("/artifacts/", 1)[1]
-              for p in artifacts.rglob("*") if p.is_file()}
-    assert {"figures/prediction_vs_truth.png", "model/koopman.pt", "programming.json",
-            "report/children.csv", "report/children.md"} <= stored
-    local = mlflow.artifacts.download_artifacts(run_id=child.info.run_id,
-                                                artifact_path="programming.json",
-                                                tracking_uri=url, dst_path=str(tmp_path))
+    stored = {
+        p.relative_to(artifacts).as_posix().split("/artifacts/", 1)[1]
+        for p in artifacts.rglob("*")
+        if p.is_file()
+    }
+    assert {
+        "figures/prediction_vs_truth.png",
+        "model/koopman.pt",
+        "programming.json",
+        "report/children.csv",
+        "report/children.md",
+    } <= stored
+    local = mlflow.artifacts.download_artifacts(
+        run_id=child.info.run_id,
+        artifact_path="programming.json",
+        tracking_uri=url,
+        dst_path=str(tmp_path),
+    )
     assert os.path.getsize(local) > 0
 
 
 def _chromium(*args: str) -> str:
-    out = subprocess.run([CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu",
-                          "--virtual-time-budget=20000", "--window-size=1400,1000", *args],
-                         capture_output=True, text=True, timeout=180)
+    out = subprocess.run(
+        [
+            CHROMIUM,
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--virtual-time-budget=20000",
+            "--window-size=1400,1000",
+            *args,
+        ],
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
     return out.stdout
 
 
@@ -98,8 +149,14 @@ def test_mlflow_ui_shows_figures_files_and_the_sweep_table(remote_sweep, tmp_pat
     page = f"{url}/#/experiments/{child.info.experiment_id}/runs"
     figure = f"{page}/{child.info.run_id}/artifacts/figures/prediction_vs_truth.png"
     dom = _chromium("--dump-dom", figure)
-    for name in ("figures", "model", "checkpoints", "programming.json", "config.yaml",
-                 "prediction_vs_truth.png"):
+    for name in (
+        "figures",
+        "model",
+        "checkpoints",
+        "programming.json",
+        "config.yaml",
+        "prediction_vs_truth.png",
+    ):
         assert name in dom, name
     table = _chromium("--dump-dom", f"{page}/{parent.info.run_id}/artifacts/report/children.md")
     assert child.info.run_id in table and "test_multistep_rel_err" in table

@@ -26,13 +26,15 @@ class _CtrlC(optuna_integration.PyTorchLightningPruningCallback):
 
 def _search(tmp_path, store, *extra):
     overrides = [*FAST, f"tracking.tracking_uri={store}", "torch_threads=1"]
-    search = compose_config(["search=tiny", f"search.storage=sqlite:///{tmp_path / 'optuna.db'}",
-                             *extra]).search
+    search = compose_config(
+        ["search=tiny", f"search.storage=sqlite:///{tmp_path / 'optuna.db'}", *extra]
+    ).search
     return search, overrides
 
 
 def test_search_resumes_after_ctrl_c_and_agrees_with_mlflow_on_the_best_trial(
-        tmp_path, store, monkeypatch):
+    tmp_path, store, monkeypatch
+):
     search, overrides = _search(tmp_path, store, "search.n_trials=2", "search.prune_on=null")
     search.prune_on = "val_multistep_rel_err"  # the callback that interrupts
     sigint = signal.getsignal(signal.SIGINT)  # Lightning ignores SIGINT after a Ctrl-C
@@ -45,7 +47,9 @@ def test_search_resumes_after_ctrl_c_and_agrees_with_mlflow_on_the_best_trial(
     (parent,), kids = runs_by_kind(store)
     assert parent.info.status == "KILLED"
     assert sorted((k.info.run_name, k.info.status) for k in kids) == [
-        ("trial-0", "FINISHED"), ("trial-1", "KILLED")]
+        ("trial-0", "FINISHED"),
+        ("trial-1", "KILLED"),
+    ]
 
     monkeypatch.undo()
     search.prune_on = None
@@ -64,11 +68,15 @@ def test_search_resumes_after_ctrl_c_and_agrees_with_mlflow_on_the_best_trial(
 
 
 def test_a_bad_trial_is_pruned_and_its_run_ends_killed(tmp_path, store):
-    search, overrides = _search(tmp_path, store, "search.n_trials=1",
-                                "+search.pruner.upper=0.0",
-                                "search.pruner._target_=optuna.pruners.ThresholdPruner",
-                                "~search.pruner.n_startup_trials",
-                                "~search.pruner.n_warmup_steps")
+    search, overrides = _search(
+        tmp_path,
+        store,
+        "search.n_trials=1",
+        "+search.pruner.upper=0.0",
+        "search.pruner._target_=optuna.pruners.ThresholdPruner",
+        "~search.pruner.n_startup_trials",
+        "~search.pruner.n_warmup_steps",
+    )
     study = run_search(search, overrides, compose_config)
     (trial,) = study.trials
     assert trial.state == TrialState.PRUNED and list(trial.intermediate_values) == [0]

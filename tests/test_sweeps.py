@@ -37,13 +37,22 @@ def test_reset_global_state_leaves_nothing_from_the_previous_job(store):
     assert stale.info.status == "KILLED"
 
 
-def test_joblib_sweep_nests_children_reuses_workers_cleanly_and_reports(store, tmp_path,
-                                                                     monkeypatch):
+def test_joblib_sweep_nests_children_reuses_workers_cleanly_and_reports(
+    store, tmp_path, monkeypatch
+):
     # job 0 fails (unstable model refused); jobs 1 and 2 are the same job, and with two
     # workers job 2 necessarily runs in a worker that already ran a job
-    code = run_ssprog(["-m", *FAST, f"tracking.tracking_uri={store}",
-                       "hydra/launcher=parallel", f"hydra.sweep.dir={tmp_path / 'sweep'}",
-                       "program.max_spectral_radius=1e-6,1.0,1.0"], monkeypatch)
+    code = run_ssprog(
+        [
+            "-m",
+            *FAST,
+            f"tracking.tracking_uri={store}",
+            "hydra/launcher=parallel",
+            f"hydra.sweep.dir={tmp_path / 'sweep'}",
+            "program.max_spectral_radius=1e-6,1.0,1.0",
+        ],
+        monkeypatch,
+    )
     assert code == 1  # Hydra reports the failed job
     finish_unended()  # what atexit does after a failed sweep
     (parent,), kids = runs_by_kind(store)
@@ -62,29 +71,48 @@ def test_joblib_sweep_nests_children_reuses_workers_cleanly_and_reports(store, t
     # the report on the parent
     client = mlflow.MlflowClient(store)
     arts = set(_artifacts(client, parent.info.run_id))
-    assert {"sweep_config.yaml", "report/children.csv", "report/children.md",
-            "figures/sweep_program.max_spectral_radius.png"} <= arts
+    assert {
+        "sweep_config.yaml",
+        "report/children.csv",
+        "report/children.md",
+        "figures/sweep_program.max_spectral_radius.png",
+    } <= arts
     parent = client.get_run(parent.info.run_id)
     assert parent.data.tags["best_run_id"] in {by_job[1].info.run_id, by_job[2].info.run_id}
     assert parent.data.metrics["n_failed"] == 1 and parent.data.metrics["n_finished"] == 2
-    logged = pd.read_csv(mlflow.artifacts.download_artifacts(
-        run_id=parent.info.run_id, artifact_path="report/children.csv", tracking_uri=store,
-        dst_path=str(tmp_path / "dl")))
+    logged = pd.read_csv(
+        mlflow.artifacts.download_artifacts(
+            run_id=parent.info.run_id,
+            artifact_path="report/children.csv",
+            tracking_uri=store,
+            dst_path=str(tmp_path / "dl"),
+        )
+    )
     assert set(logged["status"]) == {"FAILED", "FINISHED"} and len(logged) == 3
     # ssprog-report rebuilds the same table from the store alone
     rebuilt = run_report("ssprog", store, out=tmp_path / "rebuilt", log=False)
     assert rebuilt.best["run_id"] == parent.data.tags["best_run_id"]
     cols = ["run_id", "status", "test_multistep_rel_err", "program.max_spectral_radius"]
-    pd.testing.assert_frame_equal(rebuilt.table[cols].reset_index(drop=True),
-                                  logged[cols].reset_index(drop=True), check_dtype=False)
+    pd.testing.assert_frame_equal(
+        rebuilt.table[cols].reset_index(drop=True),
+        logged[cols].reset_index(drop=True),
+        check_dtype=False,
+    )
 
 
-def test_submitit_local_launcher_runs_each_job_as_its_own_process(store, tmp_path,
-                                                                  monkeypatch):
+def test_submitit_local_launcher_runs_each_job_as_its_own_process(store, tmp_path, monkeypatch):
     sweep = tmp_path / "sweep"
-    code = run_ssprog(["-m", *FAST, f"tracking.tracking_uri={store}",
-                       "hydra/launcher=slurm_local", f"hydra.sweep.dir={sweep}", "seed=0"],
-                      monkeypatch)
+    code = run_ssprog(
+        [
+            "-m",
+            *FAST,
+            f"tracking.tracking_uri={store}",
+            "hydra/launcher=slurm_local",
+            f"hydra.sweep.dir={sweep}",
+            "seed=0",
+        ],
+        monkeypatch,
+    )
     assert code == 0
     (parent,), (kid,) = runs_by_kind(store)
     assert parent.info.status == kid.info.status == "FINISHED"
@@ -93,5 +121,7 @@ def test_submitit_local_launcher_runs_each_job_as_its_own_process(store, tmp_pat
     pid = yaml.safe_load((sweep / "0" / ".hydra" / "hydra.yaml").read_text())["hydra"]["job"]["id"]
     assert str(pid).isdigit() and int(pid) != os.getpid()
     assert (sweep / ".submitit" / str(pid)).is_dir()
-    assert mlflow.MlflowClient(store).get_run(parent.info.run_id).data.tags["best_run_id"] == \
-        kid.info.run_id
+    assert (
+        mlflow.MlflowClient(store).get_run(parent.info.run_id).data.tags["best_run_id"]
+        == kid.info.run_id
+    )

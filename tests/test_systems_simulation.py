@@ -63,8 +63,14 @@ def test_rk4_agrees_with_solve_ivp(iffl, substeps):
     t = np.arange(100) * iffl.dt
     worst = 0.0
     for i in range(20):
-        ref = solve_ivp(lambda _t, x, ui=u[i]: iffl.rhs(x, ui), (0, t[-1]), x0[i], t_eval=t,
-                        rtol=1e-8, atol=1e-10).y.T
+        ref = solve_ivp(
+            lambda _t, x, ui=u[i]: iffl.rhs(x, ui),
+            (0, t[-1]),
+            x0[i],
+            t_eval=t,
+            rtol=1e-8,
+            atol=1e-10,
+        ).y.T
         worst = max(worst, np.abs(ours[i] - ref).max() / np.abs(ref).max())
     assert worst < (1e-4 if substeps == 2 else 1e-3)
 
@@ -77,8 +83,14 @@ def test_rk4_time_varying_input_and_substeps(iffl):
 
     coarse = rk4(iffl, x0, ramp, 50, substeps=1)
     fine = rk4(iffl, x0, ramp, 50, substeps=4)
-    ref = solve_ivp(lambda t, x: iffl.rhs(x, ramp(t)[0]), (0, 10), x0[0],
-                    t_eval=np.arange(51) * 0.2, rtol=1e-10, atol=1e-12).y.T
+    ref = solve_ivp(
+        lambda t, x: iffl.rhs(x, ramp(t)[0]),
+        (0, 10),
+        x0[0],
+        t_eval=np.arange(51) * 0.2,
+        rtol=1e-10,
+        atol=1e-12,
+    ).y.T
     assert np.abs(fine[0] - ref).max() < np.abs(coarse[0] - ref).max()
     np.testing.assert_allclose(fine[0], ref, rtol=1e-5, atol=1e-7)
     zoh = rk4(iffl, x0, np.tile([[[3.0, 4.0]]], (2, 50, 1)), 50)

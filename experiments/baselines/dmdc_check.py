@@ -30,9 +30,19 @@ N_SAMPLES, DT, N_TEST = 100, 0.2, 50
 def simulate(system: IFFL, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
     """Trajectories (N, N_SAMPLES, 5) by solve_ivp under constant inputs u (N, 2)."""
     t = DT * np.arange(N_SAMPLES)
-    return np.stack([solve_ivp(lambda _, x, ui=ui: system.rhs(x, ui), (0, t[-1]), xi,
-                               t_eval=t, rtol=1e-10, atol=1e-12).y.T
-                     for xi, ui in zip(x0, u, strict=True)])
+    return np.stack(
+        [
+            solve_ivp(
+                lambda _, x, ui=ui: system.rhs(x, ui),
+                (0, t[-1]),
+                xi,
+                t_eval=t,
+                rtol=1e-10,
+                atol=1e-12,
+            ).y.T
+            for xi, ui in zip(x0, u, strict=True)
+        ]
+    )
 
 
 def dmdc_error(X: np.ndarray, u: np.ndarray, n_train: int) -> float:
@@ -52,20 +62,22 @@ def dmdc_error(X: np.ndarray, u: np.ndarray, n_train: int) -> float:
 def check_pipeline_data(system: IFFL) -> None:
     """Print what the pipeline's default seed-0 data look like."""
     cfg = compose_job(["model=dmdc", "seed=0"])
-    data = instantiate(cfg.dataset.generator, system=validate(cfg).system, seed=0,
-                       _convert_="all")
+    data = instantiate(cfg.dataset.generator, system=validate(cfg).system, seed=0, _convert_="all")
     x0, u = data.X[:, 0], data.U[:, 0]
     constant = bool(np.all(data.U[:, :1] == data.U))
     ref = simulate(system, x0, u)
-    print(f"pipeline data: {data.n_trajectories} trajectories x {data.X.shape[1]} samples, "
-          f"dt = {data.dt}, x0 in [{x0.min():.3f}, {x0.max():.3f}], "
-          f"u in [{u.min():.3f}, {u.max():.3f}], one constant input per trajectory: {constant}, "
-          f"max |RK4 - solve_ivp| = {np.abs(data.X - ref).max():.2e}")
+    print(
+        f"pipeline data: {data.n_trajectories} trajectories x {data.X.shape[1]} samples, "
+        f"dt = {data.dt}, x0 in [{x0.min():.3f}, {x0.max():.3f}], "
+        f"u in [{u.min():.3f}, {u.max():.3f}], one constant input per trajectory: {constant}, "
+        f"max |RK4 - solve_ivp| = {np.abs(data.X - ref).max():.2e}"
+    )
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--draws", type=int, default=20)
     ap.add_argument("--n-train", type=int, nargs="+", default=[40, 50])
     args = ap.parse_args()
@@ -79,8 +91,11 @@ def main() -> None:
         rows.append({f"n_train={n}": dmdc_error(X, u, n) for n in args.n_train})
     table = pd.DataFrame(rows)
     print(f"\nDMDc 99-step test error over {args.draws} independent draws (50 test trajectories):")
-    print(table.describe().loc[["mean", "std", "min", "25%", "50%", "75%", "max"]]
-          .to_markdown(floatfmt=".4f"))
+    print(
+        table.describe()
+        .loc[["mean", "std", "min", "25%", "50%", "75%", "max"]]
+        .to_markdown(floatfmt=".4f")
+    )
 
 
 if __name__ == "__main__":

@@ -45,29 +45,52 @@ MODELS = {
 DEFAULT_MODELS = [name for name in MODELS if "n_unforced" not in " ".join(MODELS[name])]
 TARGETS = ("x0", "x3", "x4")
 JOB_TARGET = "x3"
-COLUMNS = ["model", "test_err", "test_err_max", *(f"regret_{t}" for t in TARGETS),
-           "u_star_x3", "fit_s", "Kx_rho", "rho_at_u_star", "n_lift_x", "status"]
+COLUMNS = [
+    "model",
+    "test_err",
+    "test_err_max",
+    *(f"regret_{t}" for t in TARGETS),
+    "u_star_x3",
+    "fit_s",
+    "Kx_rho",
+    "rho_at_u_star",
+    "n_lift_x",
+    "status",
+]
 
 
 def one_model(name: str, parent, args) -> dict:
     """Fit, evaluate and program one model; its regrets for the other targets go to its run."""
-    overrides = [*MODELS[name], f"seed={args.seed}", "torch_threads=1",
-                 f"program.target={JOB_TARGET}", *args.overrides]
+    overrides = [
+        *MODELS[name],
+        f"seed={args.seed}",
+        "torch_threads=1",
+        f"program.target={JOB_TARGET}",
+        *args.overrides,
+    ]
     if name.startswith("deepdmd"):
         s = args.deepdmd_max_time
-        overrides += [f"trainer.max_time=00:00:{s // 60:02d}:{s % 60:02d}",
-                      "trainer.enable_progress_bar=false"]
+        overrides += [
+            f"trainer.max_time=00:00:{s // 60:02d}:{s % 60:02d}",
+            "trainer.enable_progress_bar=false",
+        ]
     t0 = time.perf_counter()
     status, child = parent.run_job(overrides, name)
     m = child.data.metrics
-    row = {"model": name, "status": status, "run_id": child.info.run_id,
-           "job_s": time.perf_counter() - t0, "test_err": m.get("test_multistep_rel_err"),
-           "test_err_max": m.get("test_multistep_rel_err_max"), "fit_s": m.get("time_fit_s"),
-           "Kx_rho": m.get("Kx_spectral_radius", m.get("fit_Kx_spectral_radius")),
-           "rho_at_u_star": m.get("spectral_radius_at_u_star"),
-           "n_lift_x": m.get("n_lift_x"),
-           f"regret_{JOB_TARGET}": m.get("regret"),
-           "u_star_x3": [round(m[f"u_star_{j}"], 3) for j in range(2) if f"u_star_{j}" in m]}
+    row = {
+        "model": name,
+        "status": status,
+        "run_id": child.info.run_id,
+        "job_s": time.perf_counter() - t0,
+        "test_err": m.get("test_multistep_rel_err"),
+        "test_err_max": m.get("test_multistep_rel_err_max"),
+        "fit_s": m.get("time_fit_s"),
+        "Kx_rho": m.get("Kx_spectral_radius", m.get("fit_Kx_spectral_radius")),
+        "rho_at_u_star": m.get("spectral_radius_at_u_star"),
+        "n_lift_x": m.get("n_lift_x"),
+        f"regret_{JOB_TARGET}": m.get("regret"),
+        "u_star_x3": [round(m[f"u_star_{j}"], 3) for j in range(2) if f"u_star_{j}" in m],
+    }
     if status != "ok":
         return row
     cfg, model = compose_job(overrides), job_model(parent.uri, child.info.run_id)
@@ -88,11 +111,17 @@ def figures(table: pd.DataFrame, out: Path) -> list[Path]:
     """Bar charts: test error, regret per target, fit time, spectral radius."""
     t = table.set_index("model")
     paths = []
-    specs = [("error.png", ["test_err"], "mean 99-step relative test error", True),
-             ("regret.png", [f"regret_{x}" for x in TARGETS],
-              "regret on the true ODE (0 drawn at 1e-6)", True),
-             ("fit_time.png", ["fit_s"], "fit time [s] (shared CPU)", True),
-             ("spectral_radius.png", ["Kx_rho", "rho_at_u_star"], "spectral radius", False)]
+    specs = [
+        ("error.png", ["test_err"], "mean 99-step relative test error", True),
+        (
+            "regret.png",
+            [f"regret_{x}" for x in TARGETS],
+            "regret on the true ODE (0 drawn at 1e-6)",
+            True,
+        ),
+        ("fit_time.png", ["fit_s"], "fit time [s] (shared CPU)", True),
+        ("spectral_radius.png", ["Kx_rho", "rho_at_u_star"], "spectral radius", False),
+    ]
     for fname, cols, title, log in specs:
         data = t[cols].apply(pd.to_numeric, errors="coerce")
         fig, ax = plt.subplots(figsize=(8, 3.8))
@@ -110,21 +139,30 @@ def figures(table: pd.DataFrame, out: Path) -> list[Path]:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--out", type=Path, default=Path("baselines_out"))
     ap.add_argument("--tracking-uri", default=None)
     ap.add_argument("--experiment", default="baselines")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--deepdmd-max-time", type=int, default=120,
-                    help="training seconds per deepDMD job (a shortened budget)")
+    ap.add_argument(
+        "--deepdmd-max-time",
+        type=int,
+        default=120,
+        help="training seconds per deepDMD job (a shortened budget)",
+    )
     ap.add_argument("--models", nargs="+", default=DEFAULT_MODELS, choices=list(MODELS))
     ap.add_argument("overrides", nargs="*", help="Hydra overrides for every job")
     args = ap.parse_args()
     torch.set_num_threads(1)
     args.out.mkdir(parents=True, exist_ok=True)
-    params = {"models": ",".join(args.models), "seed": args.seed,
-              "deepdmd_max_time_s": args.deepdmd_max_time, "overrides": " ".join(args.overrides)}
+    params = {
+        "models": ",".join(args.models),
+        "seed": args.seed,
+        "deepdmd_max_time_s": args.deepdmd_max_time,
+        "overrides": " ".join(args.overrides),
+    }
     with parent_run(args.tracking_uri, args.experiment, "baselines", params) as parent:
         rows = [one_model(name, parent, args) for name in args.models]
         table = pd.DataFrame(rows)

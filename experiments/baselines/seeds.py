@@ -20,8 +20,15 @@ from ssprog.config.validate import validate
 from ssprog.data.trajectories import Standardizer, TrajectoryData, split_trajectories
 from ssprog.evaluation import multistep_report
 
-CLOSED_FORM = ["dmdc", "edmdc", "edmdc_rbf", "edmdc_univariate", "edmdc_bilinear",
-               "edmdc_bilinear_univariate", "edmdc_bilinear_hill"]
+CLOSED_FORM = [
+    "dmdc",
+    "edmdc",
+    "edmdc_rbf",
+    "edmdc_univariate",
+    "edmdc_bilinear",
+    "edmdc_bilinear_univariate",
+    "edmdc_bilinear_hill",
+]
 
 
 @functools.cache
@@ -30,14 +37,14 @@ def job_data(seed: int) -> tuple[dict[str, TrajectoryData], Standardizer, Standa
     cfg = compose_job(["model=dmdc", f"seed={seed}"])  # the data do not depend on the model
     system = validate(cfg).system
     data = instantiate(cfg.dataset.generator, system=system, seed=seed, _convert_="all")
-    split = split_trajectories(data.n_trajectories, cfg.dataset.n_val, cfg.dataset.n_test,
-                               seed=seed)
+    split = split_trajectories(
+        data.n_trajectories, cfg.dataset.n_val, cfg.dataset.n_test, seed=seed
+    )
     parts = {name: data.subset(getattr(split, name)) for name in ("train", "val", "test")}
     return parts, Standardizer.fit(parts["train"].X), Standardizer.fit(parts["train"].U)
 
 
-def fit_errors(overrides: Sequence[str], seeds: Sequence[int],
-               split: str = "test") -> list[float]:
+def fit_errors(overrides: Sequence[str], seeds: Sequence[int], split: str = "test") -> list[float]:
     """Mean 99-step relative error on ``split`` for each seed of the model composed from
     ``overrides`` (e.g. ``["model=edmdc", "model.alpha=0.1"]``), fitted on that seed's
     training split. The model's config does not depend on the seed, so it is composed once."""
@@ -54,16 +61,18 @@ def fit_errors(overrides: Sequence[str], seeds: Sequence[int],
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     ap.add_argument("--models", nargs="+", default=CLOSED_FORM)
     ap.add_argument("--split", choices=["test", "val"], default="test")
     args = ap.parse_args()
     torch.set_num_threads(1)
-    table = pd.DataFrame({m: fit_errors([f"model={m}"], args.seeds, args.split)
-                          for m in args.models},
-                         index=pd.Index(args.seeds, name="seed")).T
+    table = pd.DataFrame(
+        {m: fit_errors([f"model={m}"], args.seeds, args.split) for m in args.models},
+        index=pd.Index(args.seeds, name="seed"),
+    ).T
     table["mean"], table["std"] = table.mean(axis=1), table[args.seeds].std(axis=1)
     print(table.to_markdown(floatfmt=".4f"))
     print(f"\n({args.split} split; mean over {len(args.seeds)} seeds; std is the sample std)")

@@ -61,9 +61,12 @@ CANDIDATES: dict[str, dict[str, list[str]]] = {
         "x: univariate 2 ; u: mono 5": _dicts(UNI % 2, MONO % 5),
     },
     "bilinear": {
-        "x: identity ; u: mono 2, all in product": ["model=edmdc", "model.mixed=sep_ux",
-                                                    "model.x_observables=[{kind:identity}]",
-                                                    f"model.u_observables=[{MONO % 2}]"],
+        "x: identity ; u: mono 2, all in product": [
+            "model=edmdc",
+            "model.mixed=sep_ux",
+            "model.x_observables=[{kind:identity}]",
+            f"model.u_observables=[{MONO % 2}]",
+        ],
         "x: identity ; u: mono 4": [*_dicts("{kind:identity}"), *BILINEAR],
         "x: mono 2 ; u: mono 4": [*_dicts(MONO % 2), *BILINEAR],
         "x: univariate 2 ; u: mono 4": [*_dicts(UNI % 2), *BILINEAR],
@@ -71,19 +74,19 @@ CANDIDATES: dict[str, dict[str, list[str]]] = {
         "x: univariate 4 ; u: mono 4": [*_dicts(UNI % 4), *BILINEAR],
         "x: univariate 3 ; u: mono 3": [*_dicts(UNI % 3, MONO % 3), *BILINEAR],
         "x: univariate 3 ; u: mono 5": [*_dicts(UNI % 3, MONO % 5), *BILINEAR],
-        "x: univariate 3 + 5 rbf ; u: mono 4": [*_dicts(f"{UNI % 3},{RBF % (5, 2.0)}"),
-                                               *BILINEAR],
+        "x: univariate 3 + 5 rbf ; u: mono 4": [*_dicts(f"{UNI % 3},{RBF % (5, 2.0)}"), *BILINEAR],
     },
     "additive_hill": {
         "x: hill repressing ; u: mono 4": _dicts(HILL % "repressing"),
-        "x: univariate 2 + hill repressing ; u: mono 4": _dicts(f"{UNI % 2},"
-                                                                f"{HILL % 'repressing'}"),
+        "x: univariate 2 + hill repressing ; u: mono 4": _dicts(f"{UNI % 2},{HILL % 'repressing'}"),
     },
     "bilinear_hill": {
         "x: hill repressing ; u: mono 4": [*_dicts(HILL % "repressing"), *BILINEAR],
         "x: hill activating ; u: mono 4": [*_dicts(HILL % "activating"), *BILINEAR],
         "x: univariate 3 + hill repressing ; u: mono 4": [
-            *_dicts(f"{UNI % 3},{HILL % 'repressing'}"), *BILINEAR],
+            *_dicts(f"{UNI % 3},{HILL % 'repressing'}"),
+            *BILINEAR,
+        ],
     },
 }
 
@@ -94,21 +97,33 @@ def _folds(seed: int, scheme: str, n_folds: int) -> list[tuple[TrajectoryData, T
     if scheme == "val":
         return [(parts["train"], parts["val"])]
     tr, va = parts["train"], parts["val"]
-    pool = TrajectoryData(np.concatenate([tr.X, va.X]), np.concatenate([tr.U, va.U]), tr.dt,
-                          tr.state_names, tr.input_names)
+    pool = TrajectoryData(
+        np.concatenate([tr.X, va.X]),
+        np.concatenate([tr.U, va.U]),
+        tr.dt,
+        tr.state_names,
+        tr.input_names,
+    )
     idx = np.arange(pool.n_trajectories)
     held = np.array_split(np.random.default_rng(seed).permutation(idx), n_folds)
     return [(pool.subset(np.setdiff1d(idx, h)), pool.subset(np.sort(h))) for h in held]
 
 
-def score(overrides: list[str], seeds: list[int], scheme: str = "cv",
-          n_folds: int = 5) -> dict[str, float]:
+def score(
+    overrides: list[str], seeds: list[int], scheme: str = "cv", n_folds: int = 5
+) -> dict[str, float]:
     """Held-out 99-step errors (mean, max) and the largest box spectral radius."""
     cfg = compose_job(overrides)
     validate(cfg)
-    box = np.stack(np.meshgrid(*(np.linspace(lo, hi, 11) for lo, hi in
-                                 zip(cfg.system.input_low, cfg.system.input_high,
-                                     strict=True))), -1).reshape(-1, len(cfg.system.input_low))
+    box = np.stack(
+        np.meshgrid(
+            *(
+                np.linspace(lo, hi, 11)
+                for lo, hi in zip(cfg.system.input_low, cfg.system.input_high, strict=True)
+            )
+        ),
+        -1,
+    ).reshape(-1, len(cfg.system.input_low))
     errs, rhos = [], []
     for seed in seeds:
         for fit, held in _folds(seed, scheme, n_folds):
@@ -117,12 +132,19 @@ def score(overrides: list[str], seeds: list[int], scheme: str = "cv",
             est.fit(fit, xs, us)
             model = est.to_koopman(xs, us)
             pred = model.predict(held.X[:, 0], held.U)
-            errs.append(relative_errors(pred, held.X) if np.isfinite(pred).all()
-                        else np.full(held.n_trajectories, np.inf))
+            errs.append(
+                relative_errors(pred, held.X)
+                if np.isfinite(pred).all()
+                else np.full(held.n_trajectories, np.inf)
+            )
             rhos.append(float(SteadyStateMap(model).spectral_radius(torch.as_tensor(box)).max()))
     e = np.concatenate(errs)
-    return {"err_mean": float(e.mean()), "err_median": float(np.median(e)),
-            "err_max": float(e.max()), "box_rho_max": max(rhos)}
+    return {
+        "err_mean": float(e.mean()),
+        "err_median": float(np.median(e)),
+        "err_max": float(e.max()),
+        "box_rho_max": max(rhos),
+    }
 
 
 def scan(family: str, seeds: list[int], scheme: str) -> pd.DataFrame:
@@ -133,8 +155,15 @@ def scan(family: str, seeds: list[int], scheme: str) -> pd.DataFrame:
     def add(name: str, alpha: float, alpha_mixed: float | None) -> None:
         extra = [] if alpha_mixed is None else [f"model.alpha_mixed={alpha_mixed}"]
         res = score([*CANDIDATES[family][name], f"model.alpha={alpha}", *extra], seeds, scheme)
-        rows.append({"family": family, "dictionary": name, "alpha": alpha,
-                     "alpha_mixed": alpha if alpha_mixed is None else alpha_mixed, **res})
+        rows.append(
+            {
+                "family": family,
+                "dictionary": name,
+                "alpha": alpha,
+                "alpha_mixed": alpha if alpha_mixed is None else alpha_mixed,
+                **res,
+            }
+        )
 
     for name in CANDIDATES[family]:
         for alpha in ALPHAS:
@@ -148,16 +177,16 @@ def scan(family: str, seeds: list[int], scheme: str) -> pd.DataFrame:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     ap.add_argument("--scheme", choices=["cv", "val"], default="cv")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     ap.add_argument("--families", nargs="+", default=list(CANDIDATES), choices=list(CANDIDATES))
     ap.add_argument("--out", type=Path, default=None, help="also write selection.csv here")
     args = ap.parse_args()
     torch.set_num_threads(1)
-    table = pd.concat([scan(f, args.seeds, args.scheme) for f in args.families],
-                      ignore_index=True)
+    table = pd.concat([scan(f, args.seeds, args.scheme) for f in args.families], ignore_index=True)
     print(table.to_markdown(index=False, floatfmt=".4g"))
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)

@@ -50,12 +50,22 @@ def parse_args(description: str) -> argparse.Namespace:
     """--tracking-uri (default: $MLFLOW_TRACKING_URI, else sqlite:///<repo>/mlflow.db),
     --retrain, and extra Hydra overrides for the training job."""
     parser = argparse.ArgumentParser(description=description)
-    parser.add_argument("--tracking-uri", default=None,
-                        help="MLflow store (default $MLFLOW_TRACKING_URI or <repo>/mlflow.db)")
-    parser.add_argument("--retrain", action="store_true",
-                        help="train even if a finished run of the same name exists")
-    parser.add_argument("--reuse-run", default=None, metavar="RUN_ID",
-                        help="reuse this finished run's model (any experiment) instead")
+    parser.add_argument(
+        "--tracking-uri",
+        default=None,
+        help="MLflow store (default $MLFLOW_TRACKING_URI or <repo>/mlflow.db)",
+    )
+    parser.add_argument(
+        "--retrain",
+        action="store_true",
+        help="train even if a finished run of the same name exists",
+    )
+    parser.add_argument(
+        "--reuse-run",
+        default=None,
+        metavar="RUN_ID",
+        help="reuse this finished run's model (any experiment) instead",
+    )
     parser.add_argument("overrides", nargs="*", help="extra Hydra overrides for the job")
     args = parser.parse_args()
     default = os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{HERE.parents[1] / 'mlflow.db'}"
@@ -74,8 +84,9 @@ def compose_job(overrides: list[str]) -> DictConfig:
 FREE_KEYS = ("tracking.", "torch_threads", "trainer.enable_progress_bar")  # may differ on reuse
 
 
-def latest_run(uri: str, run_name: str, params: dict[str, str] | None = None
-               ) -> mlflow.entities.Run | None:
+def latest_run(
+    uri: str, run_name: str, params: dict[str, str] | None = None
+) -> mlflow.entities.Run | None:
     """The newest FINISHED run called ``run_name`` in the paper experiment, if any; with
     ``params`` (`ssprog.tracking.job_params`), the newest whose params all match, apart from
     `FREE_KEYS` (a run trained with other settings is named and skipped)."""
@@ -83,28 +94,45 @@ def latest_run(uri: str, run_name: str, params: dict[str, str] | None = None
     exp = client.get_experiment_by_name(EXPERIMENT)
     if exp is None:
         return None
-    runs = client.search_runs([exp.experiment_id],
-                              f"attributes.run_name = '{run_name}' and "
-                              "attributes.status = 'FINISHED'",
-                              order_by=["attributes.start_time DESC"], max_results=50)
+    runs = client.search_runs(
+        [exp.experiment_id],
+        f"attributes.run_name = '{run_name}' and attributes.status = 'FINISHED'",
+        order_by=["attributes.start_time DESC"],
+        max_results=50,
+    )
     for run in runs:
-        diff = sorted(k for k, v in (params or {}).items()
-                      if not k.startswith(FREE_KEYS) and run.data.params.get(k) != v)
+        diff = sorted(
+            k
+            for k, v in (params or {}).items()
+            if not k.startswith(FREE_KEYS) and run.data.params.get(k) != v
+        )
         if not diff:
             return run
         k = diff[0]
-        print(f"not reusing run {run.info.run_id} ({run_name}): {k} was "
-              f"{run.data.params.get(k)}, now {params[k]} ({len(diff)} settings differ)")
+        print(
+            f"not reusing run {run.info.run_id} ({run_name}): {k} was "
+            f"{run.data.params.get(k)}, now {params[k]} ({len(diff)} settings differ)"
+        )
     return None
 
 
-def get_or_train(uri: str, run_name: str, overrides: list[str], retrain: bool = False,
-                 reuse_run: str | None = None) -> tuple[mlflow.entities.Run, list[str]]:
+def get_or_train(
+    uri: str,
+    run_name: str,
+    overrides: list[str],
+    retrain: bool = False,
+    reuse_run: str | None = None,
+) -> tuple[mlflow.entities.Run, list[str]]:
     """Reuse run ``reuse_run`` or the newest finished run ``run_name``, or run the pipeline
     job to make it. Returns the run and the full overrides of its job."""
-    full = [*overrides, f"tracking.tracking_uri={uri}", f"tracking.experiment_name={EXPERIMENT}",
-            f"tracking.run_name={run_name}", "torch_threads=1",
-            "trainer.enable_progress_bar=false"]
+    full = [
+        *overrides,
+        f"tracking.tracking_uri={uri}",
+        f"tracking.experiment_name={EXPERIMENT}",
+        f"tracking.run_name={run_name}",
+        "torch_threads=1",
+        "trainer.enable_progress_bar=false",
+    ]
     cfg = compose_job(full)
     if reuse_run:
         run = mlflow.MlflowClient(uri).get_run(reuse_run)
@@ -125,8 +153,11 @@ def get_or_train(uri: str, run_name: str, overrides: list[str], retrain: bool = 
 
 def run_artifact(uri: str, run_id: str, path: str, dst: str) -> Path:
     """Download one artifact of a run."""
-    return Path(mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=path,
-                                                    tracking_uri=uri, dst_path=dst))
+    return Path(
+        mlflow.artifacts.download_artifacts(
+            run_id=run_id, artifact_path=path, tracking_uri=uri, dst_path=dst
+        )
+    )
 
 
 def run_model(uri: str, run_id: str) -> KoopmanModel:
@@ -141,8 +172,9 @@ def run_programming(uri: str, run_id: str) -> dict:
         return json.loads(run_artifact(uri, run_id, "programming.json", tmp).read_text())
 
 
-def program_logged_model(uri: str, source: mlflow.entities.Run, overrides: list[str],
-                         target: str) -> dict:
+def program_logged_model(
+    uri: str, source: mlflow.entities.Run, overrides: list[str], target: str
+) -> dict:
     """Program the model of run ``source`` for another ``target`` and verify u* on the true
     ODE (same settings as the pipeline), logged as a new run tagged with the source run."""
     cfg = compose_job([*overrides, f"program.target={target}"])
@@ -156,37 +188,67 @@ def program_logged_model(uri: str, source: mlflow.entities.Run, overrides: list[
     name = f"{source.info.run_name}-{target}"
     with tracked_run(exp_id, run_name=name, tags={"model_from_run": source.info.run_id}):
         facts = ss.check_assumptions(cfg.program.max_spectral_radius)
-        prog = solve_program(ss, objective, system.input_bounds,
-                             constraints=ss.constraints(cfg.program.get("stability_margin")),
-                             n_grid=cfg.program.n_grid, n_best=cfg.program.n_best)
+        prog = solve_program(
+            ss,
+            objective,
+            system.input_bounds,
+            constraints=ss.constraints(cfg.program.get("stability_margin")),
+            n_grid=cfg.program.n_grid,
+            n_best=cfg.program.n_best,
+        )
         vc = cfg.program.verify
         x_true = steady_state_or_raise(system, prog.u_star, system.x0, vc.tol, vc.max_time)
-        opt = true_optimum(system, objective, system.x0, n_grid=vc.true_grid,
-                           n_refine=vc.n_refine, tol=vc.tol, max_time=vc.max_time)
+        opt = true_optimum(
+            system,
+            objective,
+            system.x0,
+            n_grid=vc.true_grid,
+            n_refine=vc.n_refine,
+            tol=vc.tol,
+            max_time=vc.max_time,
+        )
         j_star = float(objective.value(x_true))
-        result = {"target": objective.describe(), "status": "ok", "u_star": prog.u_star.tolist(),
-                  "predicted_steady_state": prog.x_pred.tolist(),
-                  "predicted_objective": prog.j_pred,
-                  "true_steady_state_at_u_star": x_true.tolist(),
-                  "true_objective_at_u_star": j_star, "true_optimum_u": opt.u.tolist(),
-                  "true_optimum_value": opt.value,
-                  "regret": objective.regret(opt.value, j_star), "x0": system.x0.tolist()}
+        result = {
+            "target": objective.describe(),
+            "status": "ok",
+            "u_star": prog.u_star.tolist(),
+            "predicted_steady_state": prog.x_pred.tolist(),
+            "predicted_objective": prog.j_pred,
+            "true_steady_state_at_u_star": x_true.tolist(),
+            "true_objective_at_u_star": j_star,
+            "true_optimum_u": opt.u.tolist(),
+            "true_optimum_value": opt.value,
+            "regret": objective.regret(opt.value, j_star),
+            "x0": system.x0.tolist(),
+        }
         mlflow.log_dict(result, "programming.json")
-        mlflow.log_metrics({**{f"Kx_{k}": v for k, v in facts.items()},
-                            **{k: result[k] for k in ("regret", "predicted_objective",
-                                                       "true_objective_at_u_star",
-                                                       "true_optimum_value")}})
+        mlflow.log_metrics(
+            {
+                **{f"Kx_{k}": v for k, v in facts.items()},
+                **{
+                    k: result[k]
+                    for k in (
+                        "regret",
+                        "predicted_objective",
+                        "true_objective_at_u_star",
+                        "true_optimum_value",
+                    )
+                },
+            }
+        )
         result["run_id"] = mlflow.active_run().info.run_id
     return result
 
 
-def target_panels(system: System, cases: list[tuple[str, int, np.ndarray]],
-                  u_random: np.ndarray, n_steps: int) -> tuple[Figure, dict]:
+def target_panels(
+    system: System, cases: list[tuple[str, int, np.ndarray]], u_random: np.ndarray, n_steps: int
+) -> tuple[Figure, dict]:
     """Paper Figs. 2 / 3: for each (name, state index, u*) the true target over time from
     system.x0 under u* (black dashed) and under the random inputs (grey). Returns the figure
     and, per target, the final values under u* and the best random input."""
-    fig, axes = plt.subplots(1, len(cases), figsize=(5.2 * len(cases), 3.8),
-                             constrained_layout=True)
+    fig, axes = plt.subplots(
+        1, len(cases), figsize=(5.2 * len(cases), 3.8), constrained_layout=True
+    )
     t = np.arange(n_steps + 1) * system.dt
     x0 = np.broadcast_to(system.x0, (len(u_random) + 1, system.n_states))
     facts = {}
@@ -197,8 +259,10 @@ def target_panels(system: System, cases: list[tuple[str, int, np.ndarray]],
         ax.plot(t, traj[0], "k--", lw=2.2, label=f"u* = {np.round(u_star, 3).tolist()}")
         ax.set(xlabel="time", ylabel=name, title=f"{name} under u* and random u")
         ax.legend(frameon=False, fontsize=8)
-        facts[name] = {"final_under_u_star": float(traj[0, -1]),
-                       "best_final_under_random": float(traj[1:, -1].max())}
+        facts[name] = {
+            "final_under_u_star": float(traj[0, -1]),
+            "best_final_under_random": float(traj[1:, -1].max()),
+        }
     return fig, facts
 
 

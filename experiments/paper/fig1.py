@@ -23,9 +23,13 @@ RUN_NAME = "paper-iffl-x3"  # shared with fig2.py
 
 def main() -> None:
     args = parse_args(__doc__.splitlines()[0])
-    run, overrides = get_or_train(args.tracking_uri, RUN_NAME,
-                                  ["program.target=x3", *args.overrides], args.retrain,
-                                  args.reuse_run)
+    run, overrides = get_or_train(
+        args.tracking_uri,
+        RUN_NAME,
+        ["program.target=x3", *args.overrides],
+        args.retrain,
+        args.reuse_run,
+    )
     cfg = compose_job(overrides)
     system = instantiate(cfg.system, _convert_="all")
     gen = cfg.dataset.generator
@@ -38,15 +42,23 @@ def main() -> None:
     err = float(np.linalg.norm(pred - true) / np.linalg.norm(true))
     t = np.arange(n + 1) * system.dt
     fig = plotting.prediction_figure(
-        t, true, pred, system.state_names,
-        f"IFFL, 99 steps from a new x0 (relative error {err:.2%})")
+        t,
+        true,
+        pred,
+        system.state_names,
+        f"IFFL, 99 steps from a new x0 (relative error {err:.2%})",
+    )
     save_and_log(fig, "fig1_iffl_prediction.png", args.tracking_uri, [run.info.run_id])
     m = run.data.metrics
-    facts = {"run_id": run.info.run_id, "new_x0": x0[0].tolist(), "u": u[0].tolist(),
-             "rel_error_new_trajectory": err,
-             "test_multistep_rel_err_mean": m.get("test_multistep_rel_err"),
-             "test_multistep_rel_err_median": m.get("test_multistep_rel_err_median"),
-             "test_multistep_rel_err_max": m.get("test_multistep_rel_err_max")}
+    facts = {
+        "run_id": run.info.run_id,
+        "new_x0": x0[0].tolist(),
+        "u": u[0].tolist(),
+        "rel_error_new_trajectory": err,
+        "test_multistep_rel_err_mean": m.get("test_multistep_rel_err"),
+        "test_multistep_rel_err_median": m.get("test_multistep_rel_err_median"),
+        "test_multistep_rel_err_max": m.get("test_multistep_rel_err_max"),
+    }
     (FIG_DIR / "fig1.json").write_text(json.dumps(facts, indent=2))
     print(json.dumps(facts, indent=2))
 

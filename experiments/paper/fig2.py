@@ -11,5 +11,12 @@ from __future__ import annotations
 from targets import two_target_figure
 
 if __name__ == "__main__":
-    two_target_figure(__doc__.splitlines()[0], "paper-iffl-x3", [], ("x3", "x0"), n_steps=150,
-                      figure="fig2_iffl_targets.png", panels=("x0", "x3"))
+    two_target_figure(
+        __doc__.splitlines()[0],
+        "paper-iffl-x3",
+        [],
+        ("x3", "x0"),
+        n_steps=150,
+        figure="fig2_iffl_targets.png",
+        panels=("x0", "x3"),
+    )

@@ -14,5 +14,11 @@ from __future__ import annotations
 from targets import two_target_figure
 
 if __name__ == "__main__":
-    two_target_figure(__doc__.splitlines()[0], "paper-promoter-x6", ["experiment=promoter"],
-                      ("x6", "x10"), n_steps=1000, figure="fig3_promoter_targets.png")
+    two_target_figure(
+        __doc__.splitlines()[0],
+        "paper-promoter-x6",
+        ["experiment=promoter"],
+        ("x6", "x10"),
+        n_steps=1000,
+        figure="fig3_promoter_targets.png",
+    )

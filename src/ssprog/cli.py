@@ -40,9 +40,11 @@ def _app(cfg: DictConfig) -> float:
     except KeyboardInterrupt as err:  # Ctrl-C / SIGTERM: the run is KILLED, say how to go on
         run = mlflow.last_active_run()
         if run is not None and HydraConfig.get().mode != RunMode.MULTIRUN:
-            print(f"ssprog: interrupted ({err or 'Ctrl-C'}): run {run.info.run_id} is KILLED; "
-                  f"continue it with the same overrides plus resume={run.info.run_id}",
-                  file=sys.stderr)
+            print(
+                f"ssprog: interrupted ({err or 'Ctrl-C'}): run {run.info.run_id} is KILLED; "
+                f"continue it with the same overrides plus resume={run.info.run_id}",
+                file=sys.stderr,
+            )
             raise SystemExit(130) from None
         raise
 

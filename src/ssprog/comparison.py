@@ -45,8 +45,12 @@ class Parent:
 
     def job_overrides(self, run_name: str) -> list[str]:
         """Overrides that log a job into this store, nested under this run."""
-        return [f"tracking.tracking_uri={self.uri}", f"tracking.experiment_name={self.experiment}",
-                f"tracking.parent_run_id={self.run_id}", f"tracking.run_name={run_name}"]
+        return [
+            f"tracking.tracking_uri={self.uri}",
+            f"tracking.experiment_name={self.experiment}",
+            f"tracking.parent_run_id={self.run_id}",
+            f"tracking.run_name={run_name}",
+        ]
 
     def run_job(self, overrides: Sequence[str], run_name: str) -> tuple[str, mlflow.entities.Run]:
         """Run one job as a child; returns its status text ("ok" or the error) and its run."""
@@ -56,14 +60,16 @@ class Parent:
         except Exception as err:  # the child is FAILED with the error tagged; go on
             status = f"FAILED: {type(err).__name__}: {str(err).splitlines()[0][:160]}"
         (child,) = self.client.search_runs(
-            [self.experiment_id], f"tags.mlflow.parentRunId = '{self.run_id}' and "
-            f"tags.mlflow.runName = '{run_name}'")
+            [self.experiment_id],
+            f"tags.mlflow.parentRunId = '{self.run_id}' and tags.mlflow.runName = '{run_name}'",
+        )
         return status, child
 
 
 @contextlib.contextmanager
-def parent_run(tracking_uri: str | None, experiment: str, run_name: str,
-               params: Mapping[str, object] = ()) -> Iterator[Parent]:
+def parent_run(
+    tracking_uri: str | None, experiment: str, run_name: str, params: Mapping[str, object] = ()
+) -> Iterator[Parent]:
     """A parent run that ends FINISHED, or FAILED / KILLED with the error as a tag."""
     uri = resolve_tracking_uri(tracking_uri)
     exp_id = ensure_experiment(uri, experiment)
@@ -84,8 +90,9 @@ def parent_run(tracking_uri: str | None, experiment: str, run_name: str,
 def job_model(uri: str, run_id: str) -> KoopmanModel:
     """The `KoopmanModel` a finished job logged (``model/koopman.pt``)."""
     with tempfile.TemporaryDirectory() as tmp:
-        path = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path="model/koopman.pt",
-                                                   tracking_uri=uri, dst_path=tmp)
+        path = mlflow.artifacts.download_artifacts(
+            run_id=run_id, artifact_path="model/koopman.pt", tracking_uri=uri, dst_path=tmp
+        )
         return load_model(path)
 
 
@@ -98,10 +105,18 @@ def program_target(cfg: DictConfig, model: KoopmanModel, target: str) -> dict[st
     p, vc, system = cfg.program, cfg.program.verify, v.system
     obj = build_objective(p, system)
     ss = SteadyStateMap(model, newton_tol=p.newton_tol, newton_maxiter=p.newton_maxiter)
-    prog = solve_program(ss, obj, system.input_bounds,
-                         constraints=ss.constraints(p.stability_margin), n_grid=p.n_grid,
-                         n_best=p.n_best)
+    prog = solve_program(
+        ss,
+        obj,
+        system.input_bounds,
+        constraints=ss.constraints(p.stability_margin),
+        n_grid=p.n_grid,
+        n_best=p.n_best,
+    )
     x = steady_state_or_raise(system, prog.u_star, system.x0, tol=vc.tol, max_time=vc.max_time)
     opt, _ = shared_true_optimum(cfg, system, obj)
-    return {"u_star": prog.u_star.tolist(), "at_vertex": prog.at_vertex,
-            "regret": obj.regret(opt.value, float(obj.value(x)))}
+    return {
+        "u_star": prog.u_star.tolist(),
+        "at_vertex": prog.at_vertex,
+        "regret": obj.regret(opt.value, float(obj.value(x))),
+    }

@@ -14,8 +14,9 @@ def relative_errors(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
     return np.linalg.norm(pred - true, axis=(1, 2)) / np.linalg.norm(true, axis=(1, 2))
 
 
-def multistep_report(model: KoopmanModel, data: TrajectoryData, train_std: np.ndarray,
-                     prefix: str = "test") -> tuple[dict[str, float], np.ndarray]:
+def multistep_report(
+    model: KoopmanModel, data: TrajectoryData, train_std: np.ndarray, prefix: str = "test"
+) -> tuple[dict[str, float], np.ndarray]:
     """Predict every trajectory from its initial state alone and summarise the errors.
 
     Returns metrics (mean / median / max relative error, per-state relative error and per-state
@@ -33,10 +34,12 @@ def multistep_report(model: KoopmanModel, data: TrajectoryData, train_std: np.nd
     diff = pred - data.X
     for i, name in enumerate(data.state_names):
         per = np.linalg.norm(diff[..., i], axis=1) / np.maximum(
-            np.linalg.norm(data.X[..., i], axis=1), 1e-12)
+            np.linalg.norm(data.X[..., i], axis=1), 1e-12
+        )
         metrics[f"{prefix}_multistep_rel_err_{name}"] = float(per.mean())
         metrics[f"{prefix}_multistep_nrmse_{name}"] = float(
-            np.sqrt(np.mean(diff[..., i] ** 2)) / train_std[i])
+            np.sqrt(np.mean(diff[..., i] ** 2)) / train_std[i]
+        )
     return metrics, pred
 
 
@@ -62,8 +65,9 @@ def outside_input_hull(train_U: np.ndarray, U: np.ndarray, tol: float = 1e-9) ->
     return out.reshape(U.shape[:-1]).any(axis=1)
 
 
-def coverage_report(train_U: np.ndarray, U: np.ndarray, errors: np.ndarray,
-                    prefix: str = "test") -> tuple[dict[str, float], np.ndarray]:
+def coverage_report(
+    train_U: np.ndarray, U: np.ndarray, errors: np.ndarray, prefix: str = "test"
+) -> tuple[dict[str, float], np.ndarray]:
     """How much of the multi-step error comes from extrapolation in the input: the share of
     trajectories with inputs outside the training inputs' hull, and the mean error inside
     and outside it (only where there are such trajectories). Returns metrics and the flags."""

@@ -14,8 +14,7 @@ from ssprog.systems.base import System
 from ssprog.verification import TrueOptimum, true_optimum
 
 MAX_ENTRIES = 16
-_OBJECTIVE_KEYS = ("objective", "target", "denominator", "target_values", "target_states",
-                   "sense")
+_OBJECTIVE_KEYS = ("objective", "target", "denominator", "target_values", "target_states", "sense")
 _VERIFY_KEYS = ("tol", "max_time", "true_grid", "n_refine")
 _cache: OrderedDict[str, TrueOptimum] = OrderedDict()
 
@@ -24,14 +23,20 @@ def optimum_key(cfg: DictConfig) -> str:
     """What the true optimum depends on: the whole system group, the objective keys of the
     program group and the verification settings that shape the search."""
     p = OmegaConf.to_container(cfg.program, resolve=True)
-    return json.dumps({"system": OmegaConf.to_container(cfg.system, resolve=True),
-                       "objective": {k: p.get(k) for k in _OBJECTIVE_KEYS},
-                       "verify": {k: p["verify"][k] for k in _VERIFY_KEYS}},
-                      sort_keys=True, default=str)
+    return json.dumps(
+        {
+            "system": OmegaConf.to_container(cfg.system, resolve=True),
+            "objective": {k: p.get(k) for k in _OBJECTIVE_KEYS},
+            "verify": {k: p["verify"][k] for k in _VERIFY_KEYS},
+        },
+        sort_keys=True,
+        default=str,
+    )
 
 
-def shared_true_optimum(cfg: DictConfig, system: System,
-                        objective: Objective) -> tuple[TrueOptimum, bool]:
+def shared_true_optimum(
+    cfg: DictConfig, system: System, objective: Objective
+) -> tuple[TrueOptimum, bool]:
     """The true optimum for the job ``cfg`` (its ``system`` and ``objective`` built from it)
     and whether it came from this process's cache."""
     key = optimum_key(cfg)
@@ -39,8 +44,15 @@ def shared_true_optimum(cfg: DictConfig, system: System,
         _cache.move_to_end(key)
         return _cache[key], True
     vc = cfg.program.verify
-    opt = true_optimum(system, objective, system.x0, n_grid=vc.true_grid, n_refine=vc.n_refine,
-                       tol=vc.tol, max_time=vc.max_time)
+    opt = true_optimum(
+        system,
+        objective,
+        system.x0,
+        n_grid=vc.true_grid,
+        n_refine=vc.n_refine,
+        tol=vc.tol,
+        max_time=vc.max_time,
+    )
     _cache[key] = opt
     while len(_cache) > MAX_ENTRIES:
         _cache.popitem(last=False)

@@ -54,19 +54,25 @@ def fetch(uri: str, run_id: str, params: Mapping[str, str], dst: Path) -> Resume
     refused = sorted(k for k in diff if not k.startswith(MAY_CHANGE))
     if refused:
         k = refused[0]
-        raise ConfigError(f"resume: {k} is {diff[k][1]} but run {run_id} used {diff[k][0]} "
-                          f"(only trainer.*, tracking.* and torch_threads may change on resume)")
+        raise ConfigError(
+            f"resume: {k} is {diff[k][1]} but run {run_id} used {diff[k][0]} "
+            f"(only trainer.*, tracking.* and torch_threads may change on resume)"
+        )
     try:
         with env_defaults({"MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR": "false"}):  # one-line errors
-            local = mlflow.artifacts.download_artifacts(run_id=run_id, artifact_path=CHECKPOINT,
-                                                        tracking_uri=uri, dst_path=str(dst))
+            local = mlflow.artifacts.download_artifacts(
+                run_id=run_id, artifact_path=CHECKPOINT, tracking_uri=uri, dst_path=str(dst)
+            )
     except Exception as err:
-        raise ConfigError(f"resume: run {run_id} has no {CHECKPOINT} artifact (was it trained "
-                          "by Lightning and interrupted after its first epoch?)") from err
+        raise ConfigError(
+            f"resume: run {run_id} has no {CHECKPOINT} artifact (was it trained "
+            "by Lightning and interrupted after its first epoch?)"
+        ) from err
     blob = _load(Path(local), run_id)
     shapes = {k: tuple(t.shape) for k, t in blob["state_dict"].items()}
-    return ResumePoint(run_id=run_id, checkpoint=Path(local), epoch=int(blob["epoch"]),
-                       shapes=shapes, changed=diff)
+    return ResumePoint(
+        run_id=run_id, checkpoint=Path(local), epoch=int(blob["epoch"]), shapes=shapes, changed=diff
+    )
 
 
 def _load(path: Path, run_id: str) -> dict[str, Any]:
@@ -74,11 +80,15 @@ def _load(path: Path, run_id: str) -> dict[str, Any]:
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:
-        raise ConfigError(f"resume: {CHECKPOINT} of run {run_id} is not a readable checkpoint "
-                          f"({describe_load_error(err)})") from err
+        raise ConfigError(
+            f"resume: {CHECKPOINT} of run {run_id} is not a readable checkpoint "
+            f"({describe_load_error(err)})"
+        ) from err
     if not isinstance(blob, dict) or not {"state_dict", "epoch"} <= set(blob):
-        raise ConfigError(f"resume: {CHECKPOINT} of run {run_id} is not a Lightning checkpoint "
-                          "(no state_dict / epoch)")
+        raise ConfigError(
+            f"resume: {CHECKPOINT} of run {run_id} is not a Lightning checkpoint "
+            "(no state_dict / epoch)"
+        )
     return blob
 
 
@@ -90,4 +100,5 @@ def check_matches(point: ResumePoint, estimator: torch.nn.Module, prefix: str = 
             raise ConfigError(
                 f"resume: {CHECKPOINT} of run {point.run_id} does not match the configured "
                 f"model: {key} is {point.shapes.get(key, 'absent')} in the checkpoint, "
-                f"{want.get(key, 'absent')} in the model")
+                f"{want.get(key, 'absent')} in the model"
+            )

@@ -117,5 +117,6 @@ def simulate_to_steady_state(
             if np.all(reached | ~physical):
                 break
     trajectory = np.concatenate(pieces, axis=1) if keep_trajectory else None
-    return SteadyStateResult(x=x, reached=reached, physical=physical, n_steps=done,
-                             trajectory=trajectory)
+    return SteadyStateResult(
+        x=x, reached=reached, physical=physical, n_steps=done, trajectory=trajectory
+    )

@@ -24,24 +24,25 @@ def resolve_tracking_uri(uri: str | None) -> str:
     """Config value, else $MLFLOW_TRACKING_URI, else sqlite:///<cwd>/mlflow.db (absolute)."""
     uri = uri or os.environ.get("MLFLOW_TRACKING_URI") or f"sqlite:///{Path.cwd() / 'mlflow.db'}"
     if uri.startswith("sqlite:///") and not uri.startswith("sqlite:////"):
-        rel = uri[len("sqlite:///"):]
+        rel = uri[len("sqlite:///") :]
         uri = f"sqlite:///{Path(rel).resolve()}"
     if "://" not in uri:
         raise ValueError(
             f"tracking.tracking_uri: {uri!r} is not a URI (use sqlite:///ABS/PATH/mlflow.db "
-            "or http://host:port; MLflow no longer accepts a file store)")
+            "or http://host:port; MLflow no longer accepts a file store)"
+        )
     return uri
 
 
 def default_artifact_location(uri: str) -> str | None:
     """For a sqlite store: ``mlartifacts/`` beside the database file; servers choose their own."""
     if uri.startswith("sqlite:///"):
-        return (Path(uri[len("sqlite:///"):]).parent / "mlartifacts").resolve().as_uri()
+        return (Path(uri[len("sqlite:///") :]).parent / "mlartifacts").resolve().as_uri()
     return None
 
 
 def _sqlite_path(uri: str) -> Path | None:
-    return Path(uri[len("sqlite:///"):]) if uri.startswith("sqlite:///") else None
+    return Path(uri[len("sqlite:///") :]) if uri.startswith("sqlite:///") else None
 
 
 def ensure_experiment(uri: str, name: str, artifact_location: str | None = None) -> str:
@@ -95,11 +96,14 @@ def _get_or_create_experiment(uri: str, name: str, artifact_location: str | None
                 raise
             return exp.experiment_id
     except mlflow.exceptions.MlflowException as err:
-        raise ConnectionError(f"tracking.tracking_uri: cannot use MLflow store {uri!r}: "
-                              f"{str(err).splitlines()[0]}") from err
+        raise ConnectionError(
+            f"tracking.tracking_uri: cannot use MLflow store {uri!r}: {str(err).splitlines()[0]}"
+        ) from err
     except Exception as err:  # connection refused, bad path, ...
-        raise ConnectionError(f"tracking.tracking_uri: cannot reach MLflow store {uri!r}: "
-                              f"{type(err).__name__}: {str(err).splitlines()[0]}") from err
+        raise ConnectionError(
+            f"tracking.tracking_uri: cannot reach MLflow store {uri!r}: "
+            f"{type(err).__name__}: {str(err).splitlines()[0]}"
+        ) from err
 
 
 def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
@@ -148,9 +152,13 @@ def _retire_error_tags(run: mlflow.ActiveRun) -> None:
 
 
 @contextlib.contextmanager
-def tracked_run(experiment_id: str, run_name: str | None = None, run_id: str | None = None,
-                parent_run_id: str | None = None,
-                tags: Mapping[str, str] | None = None) -> Iterator[mlflow.ActiveRun]:
+def tracked_run(
+    experiment_id: str,
+    run_name: str | None = None,
+    run_id: str | None = None,
+    parent_run_id: str | None = None,
+    tags: Mapping[str, str] | None = None,
+) -> Iterator[mlflow.ActiveRun]:
     """An MLflow run that ends FINISHED, FAILED (error text in tags) or KILLED (Ctrl-C /
     SIGTERM); never left RUNNING. ``run_id`` continues an existing run."""
     while mlflow.active_run() is not None:  # a reused worker process may hold a stale run
@@ -158,8 +166,12 @@ def tracked_run(experiment_id: str, run_name: str | None = None, run_id: str | N
     all_tags = dict(tags or {})
     if parent_run_id:
         all_tags["mlflow.parentRunId"] = parent_run_id
-    run = mlflow.start_run(run_id=run_id, experiment_id=None if run_id else experiment_id,
-                           run_name=None if run_id else run_name, tags=all_tags)
+    run = mlflow.start_run(
+        run_id=run_id,
+        experiment_id=None if run_id else experiment_id,
+        run_name=None if run_id else run_name,
+        tags=all_tags,
+    )
     if run_id:  # continued: the error that stopped it before is history, not its state
         _retire_error_tags(run)
     try:
@@ -170,8 +182,9 @@ def tracked_run(experiment_id: str, run_name: str | None = None, run_id: str | N
         mlflow.end_run("KILLED")
         raise
     except BaseException as err:
-        mlflow.set_tags({"error": f"{type(err).__name__}: {err}"[:5000],
-                         "error_type": type(err).__name__})
+        mlflow.set_tags(
+            {"error": f"{type(err).__name__}: {err}"[:5000], "error_type": type(err).__name__}
+        )
         mlflow.end_run("FAILED")
         raise
     else:

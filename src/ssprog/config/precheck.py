@@ -35,8 +35,9 @@ def one_line(err: BaseException) -> str:
     return " ".join(str(err).split())
 
 
-def job_overrides(overrides: Sequence[str], multirun: bool,
-                  max_jobs: int = MAX_CHECKED_JOBS) -> list[list[str]]:
+def job_overrides(
+    overrides: Sequence[str], multirun: bool, max_jobs: int = MAX_CHECKED_JOBS
+) -> list[list[str]]:
     """The override lists of the jobs a command line launches: choice and range sweeps are
     expanded (at most ``max_jobs`` combinations); sweeps that cannot be enumerated here
     (intervals, globs) are left to their defaults."""
@@ -65,8 +66,9 @@ def split_values(job: Sequence[str], conf_dir: Path) -> tuple[tuple[str, ...], l
     for ov in OverridesParser.create().parse_overrides(list(job)):
         key = ov.key_or_group
         group = key.startswith("hydra") or (conf_dir / key.replace(".", "/")).is_dir()
-        plain = not (ov.is_add() or ov.is_delete() or ov.is_force_add() or group
-                     or ov.package is not None)
+        plain = not (
+            ov.is_add() or ov.is_delete() or ov.is_force_add() or group or ov.package is not None
+        )
         if plain:
             values.append((key, ov.value()))
         else:
@@ -74,8 +76,9 @@ def split_values(job: Sequence[str], conf_dir: Path) -> tuple[tuple[str, ...], l
     return tuple(shaping), values
 
 
-def compose_jobs(jobs: Sequence[Sequence[str]], conf_dir: Path,
-                 config_name: str = "config") -> Iterator[DictConfig]:
+def compose_jobs(
+    jobs: Sequence[Sequence[str]], conf_dir: Path, config_name: str = "config"
+) -> Iterator[DictConfig]:
     """The composed config of each job (inside an initialised Hydra). Sweeps share work: the
     tree is composed once per distinct set of shaping overrides and the plain ``key=value``
     sweeps are assigned on a copy (struct and schema types checked as Hydra does); a job whose

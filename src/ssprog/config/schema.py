@@ -160,9 +160,11 @@ class EDMDcConfig:
     n_states: int = MISSING
     n_inputs: int = MISSING
     x_observables: list[ObservableConfig] = field(
-        default_factory=lambda: [ObservableConfig(kind="monomials", degree=2)])
+        default_factory=lambda: [ObservableConfig(kind="monomials", degree=2)]
+    )
     u_observables: list[ObservableConfig] = field(
-        default_factory=lambda: [ObservableConfig(kind="monomials", degree=4)])
+        default_factory=lambda: [ObservableConfig(kind="monomials", degree=4)]
+    )
     input_constant: bool = True
     mixed: str = "none"  # none | sep_ux (bilinear, u-major) | sep_xu
     alpha: float = 0.0  # Tikhonov
@@ -288,10 +290,16 @@ class SearchConfig:
     metric: str = "val_final_multistep_rel_err"  # logged metric to optimise (or regret, ...)
     direction: str = "minimize"
     prune_on: str | None = "val_multistep_rel_err"  # per-epoch Lightning metric; null: no pruning
-    sampler: Any = field(default_factory=lambda: {"_target_": "optuna.samplers.TPESampler",
-                                                  "seed": 0})
-    pruner: Any = field(default_factory=lambda: {"_target_": "optuna.pruners.MedianPruner",
-                                                 "n_startup_trials": 4, "n_warmup_steps": 2})
+    sampler: Any = field(
+        default_factory=lambda: {"_target_": "optuna.samplers.TPESampler", "seed": 0}
+    )
+    pruner: Any = field(
+        default_factory=lambda: {
+            "_target_": "optuna.pruners.MedianPruner",
+            "n_startup_trials": 4,
+            "n_warmup_steps": 2,
+        }
+    )
     overrides: list[str] = field(default_factory=list)  # fixed job overrides for every trial
     space: dict[str, SearchParamConfig] = field(default_factory=dict)
 

@@ -52,14 +52,23 @@ def build_objective(program: DictConfig, system: System) -> Objective:
         return TargetState(i, program.sense, name=system.state_names[i])
     if kind == "ratio":
         _require(program.denominator is not None, "program.denominator", "needed for a ratio")
-        return Ratio(_state(system, program.target, "program.target"),
-                     _state(system, program.denominator, "program.denominator"), program.sense)
+        return Ratio(
+            _state(system, program.target, "program.target"),
+            _state(system, program.denominator, "program.denominator"),
+            program.sense,
+        )
     if kind == "target_point":
-        _require(program.target_states is not None and program.target_values is not None,
-                 "program.target_states", "target_point needs target_states and target_values")
+        _require(
+            program.target_states is not None and program.target_values is not None,
+            "program.target_states",
+            "target_point needs target_states and target_values",
+        )
         idx = [_state(system, s, "program.target_states") for s in program.target_states]
-        _require(len(idx) == len(program.target_values), "program.target_values",
-                 "must have one value per entry of program.target_states")
+        _require(
+            len(idx) == len(program.target_values),
+            "program.target_values",
+            "must have one value per entry of program.target_states",
+        )
         return TargetPoint(idx, list(program.target_values))
     raise ConfigError(f"program.objective: unknown {kind!r} (known: state, ratio, target_point)")
 
@@ -89,33 +98,52 @@ def validate(cfg: DictConfig) -> Validated:
     check_schema(cfg)
     system = _build(cfg.system, "system")
     _require(isinstance(system, System), "system._target_", "is not an ssprog System")
-    _require(cfg.tracking.checkpoint_every_n_epochs >= 0, "tracking.checkpoint_every_n_epochs",
-             f"must be >= 0 (0: only at the end), got {cfg.tracking.checkpoint_every_n_epochs}")
+    _require(
+        cfg.tracking.checkpoint_every_n_epochs >= 0,
+        "tracking.checkpoint_every_n_epochs",
+        f"must be >= 0 (0: only at the end), got {cfg.tracking.checkpoint_every_n_epochs}",
+    )
     d = cfg.dataset
     gen = d.generator
     if "path" in gen:  # measured data: the file is read and checked before any work
         from ssprog.data.measured import DataFileError, read_trajectories_csv
 
         try:
-            data = read_trajectories_csv(system, **{k: v for k, v in gen.items()
-                                                    if k != "_target_"})
+            data = read_trajectories_csv(
+                system, **{k: v for k, v in gen.items() if k != "_target_"}
+            )
         except DataFileError as err:
             raise ConfigError(f"dataset.generator.path: {err}") from err
-        _require(data.n_trajectories - d.n_val - d.n_test >= 1, "dataset.n_test",
-                 f"n_val={d.n_val} + n_test={d.n_test} leave no training trajectory out of "
-                 f"the {data.n_trajectories} in {gen.path}")
+        _require(
+            data.n_trajectories - d.n_val - d.n_test >= 1,
+            "dataset.n_test",
+            f"n_val={d.n_val} + n_test={d.n_test} leave no training trajectory out of "
+            f"the {data.n_trajectories} in {gen.path}",
+        )
         if "horizon" in cfg.model:
-            _require(cfg.model.horizon <= data.n_steps, "model.horizon",
-                     f"{cfg.model.horizon} is longer than the trajectories in {gen.path} "
-                     f"({data.n_steps} transitions)")
+            _require(
+                cfg.model.horizon <= data.n_steps,
+                "model.horizon",
+                f"{cfg.model.horizon} is longer than the trajectories in {gen.path} "
+                f"({data.n_steps} transitions)",
+            )
     if "n_trajectories" in gen:
-        _require(gen.n_trajectories >= 1, "dataset.generator.n_trajectories",
-                 f"must be >= 1, got {gen.n_trajectories}")
-        _require(d.n_val >= 0 and d.n_test >= 1, "dataset.n_test",
-                 f"need n_val >= 0 and n_test >= 1, got {d.n_val}, {d.n_test}")
-        _require(gen.n_trajectories - d.n_val - d.n_test >= 1, "dataset.n_test",
-                 f"n_val={d.n_val} + n_test={d.n_test} leave no training trajectory out of "
-                 f"{gen.n_trajectories}")
+        _require(
+            gen.n_trajectories >= 1,
+            "dataset.generator.n_trajectories",
+            f"must be >= 1, got {gen.n_trajectories}",
+        )
+        _require(
+            d.n_val >= 0 and d.n_test >= 1,
+            "dataset.n_test",
+            f"need n_val >= 0 and n_test >= 1, got {d.n_val}, {d.n_test}",
+        )
+        _require(
+            gen.n_trajectories - d.n_val - d.n_test >= 1,
+            "dataset.n_test",
+            f"n_val={d.n_val} + n_test={d.n_test} leave no training trajectory out of "
+            f"{gen.n_trajectories}",
+        )
     if "input_scale" in gen and "start" in gen:  # ramp_inputs
         from ssprog.data.generators import check_ramp_options
 
@@ -126,17 +154,21 @@ def validate(cfg: DictConfig) -> Validated:
     if "n_steps" in gen:
         _require(gen.n_steps >= 2, "dataset.generator.n_steps", f"must be >= 2, got {gen.n_steps}")
         if "horizon" in cfg.model:
-            _require(cfg.model.horizon <= gen.n_steps - 1, "model.horizon",
-                     f"{cfg.model.horizon} is longer than the trajectories "
-                     f"({gen.n_steps - 1} transitions)")
+            _require(
+                cfg.model.horizon <= gen.n_steps - 1,
+                "model.horizon",
+                f"{cfg.model.horizon} is longer than the trajectories "
+                f"({gen.n_steps - 1} transitions)",
+            )
     _require(d.batch_size >= 1, "dataset.batch_size", f"must be >= 1, got {d.batch_size}")
     if "horizon" in cfg.model:
         _require(cfg.model.horizon >= 1, "model.horizon", "must be >= 1")
     if cfg.optimizer is not None and "lr" in cfg.optimizer:
         _require(cfg.optimizer.lr > 0, "optimizer.lr", f"must be > 0, got {cfg.optimizer.lr}")
     _require(cfg.trainer.max_epochs >= 1, "trainer.max_epochs", "must be >= 1")
-    _require(cfg.trainer.get("diverge_patience", 1) >= 1, "trainer.diverge_patience",
-             "must be >= 1")
+    _require(
+        cfg.trainer.get("diverge_patience", 1) >= 1, "trainer.diverge_patience", "must be >= 1"
+    )
     v = cfg.program.verify
     _require(v.tol > 0, "program.verify.tol", f"must be > 0, got {v.tol}")
     _require(v.max_time > 0, "program.verify.max_time", f"must be > 0, got {v.max_time}")
@@ -144,22 +176,32 @@ def validate(cfg: DictConfig) -> Validated:
     _require(v.n_random >= 0, "program.verify.n_random", "must be >= 0")
     _require(cfg.program.n_grid >= 1, "program.n_grid", "must be >= 1")
     margin = cfg.program.get("stability_margin")
-    _require(margin is None or 0 <= margin < 1, "program.stability_margin",
-             f"must be in [0, 1) or null, got {margin}")
+    _require(
+        margin is None or 0 <= margin < 1,
+        "program.stability_margin",
+        f"must be in [0, 1) or null, got {margin}",
+    )
     _require(cfg.program.get("newton_tol", 1.0) > 0, "program.newton_tol", "must be > 0")
-    _require(cfg.program.get("newton_maxiter", 1) >= 1, "program.newton_maxiter",
-             "must be >= 1")
-    _require(cfg.program.sense in ("max", "min"), "program.sense",
-             f"must be 'max' or 'min', got {cfg.program.sense!r}")
+    _require(cfg.program.get("newton_maxiter", 1) >= 1, "program.newton_maxiter", "must be >= 1")
+    _require(
+        cfg.program.sense in ("max", "min"),
+        "program.sense",
+        f"must be 'max' or 'min', got {cfg.program.sense!r}",
+    )
     for key, value in (("n_states", system.n_states), ("n_inputs", system.n_inputs)):
         # `in` on a DictConfig is False for ??? values, hence keys()
         if key in cfg.model.keys() and OmegaConf.is_missing(cfg.model, key):  # noqa: SIM118
             cfg.model[key] = value  # mbrl-lib style: sizes left as ??? come from the system
-    _require(not cfg.model.get("conserve", False) or system.conservation_laws() is not None,
-             "model.conserve", f"system '{system.name}' has no conservation laws to keep")
-    _require(not gen.get("on_class", False) or system.conservation_laws() is not None,
-             "dataset.generator.on_class",
-             f"system '{system.name}' has no conservation laws, so no class to draw on")
+    _require(
+        not cfg.model.get("conserve", False) or system.conservation_laws() is not None,
+        "model.conserve",
+        f"system '{system.name}' has no conservation laws to keep",
+    )
+    _require(
+        not gen.get("on_class", False) or system.conservation_laws() is not None,
+        "dataset.generator.on_class",
+        f"system '{system.name}' has no conservation laws, so no class to draw on",
+    )
     if "_target_" in cfg.model and not cfg.model.get("_partial_", False):
         _build(cfg.model, "model")  # constructors check their arguments, naming the key
     if system.x0 is None:

@@ -22,23 +22,34 @@ def windows(data: TrajectoryData, length: int) -> tuple[np.ndarray, np.ndarray]:
 class TrajectoryDataModule(L.LightningDataModule):
     """Train on windows of ``window`` transitions; validate / test on whole trajectories."""
 
-    def __init__(self, train: TrajectoryData, val: TrajectoryData, test: TrajectoryData,
-                 x_scaler: Standardizer, u_scaler: Standardizer, window: int = 30,
-                 batch_size: int = 256, seed: int = 0) -> None:
+    def __init__(
+        self,
+        train: TrajectoryData,
+        val: TrajectoryData,
+        test: TrajectoryData,
+        x_scaler: Standardizer,
+        u_scaler: Standardizer,
+        window: int = 30,
+        batch_size: int = 256,
+        seed: int = 0,
+    ) -> None:
         super().__init__()
         self.train, self.val, self.test = train, val, test
         self.x_scaler, self.u_scaler = x_scaler, u_scaler
         self.window, self.batch_size, self.seed = window, batch_size, seed
 
     def _scaled(self, x: np.ndarray, u: np.ndarray) -> list[torch.Tensor]:
-        return [torch.as_tensor(self.x_scaler.transform(x), dtype=torch.float32),
-                torch.as_tensor(self.u_scaler.transform(u), dtype=torch.float32)]
+        return [
+            torch.as_tensor(self.x_scaler.transform(x), dtype=torch.float32),
+            torch.as_tensor(self.u_scaler.transform(u), dtype=torch.float32),
+        ]
 
     def train_dataloader(self) -> DataLoader:
         ds = TensorDataset(*self._scaled(*windows(self.train, self.window)))
         gen = torch.Generator().manual_seed(self.seed)
-        return DataLoader(ds, batch_size=self.batch_size, shuffle=True, generator=gen,
-                          num_workers=0)
+        return DataLoader(
+            ds, batch_size=self.batch_size, shuffle=True, generator=gen, num_workers=0
+        )
 
     def _whole(self, data: TrajectoryData) -> DataLoader:
         z, v = self._scaled(data.X, data.U)

@@ -12,8 +12,9 @@ from ssprog.simulate import rk4
 from ssprog.systems.base import System
 
 
-def _initial_states(system: System, n: int, low, high, rng: np.random.Generator,
-                    on_class: bool = False) -> np.ndarray:
+def _initial_states(
+    system: System, n: int, low, high, rng: np.random.Generator, on_class: bool = False
+) -> np.ndarray:
     low = np.broadcast_to(np.asarray(low, float), (system.n_states,))
     high = np.broadcast_to(np.asarray(high, float), (system.n_states,))
     if np.any(low > high):
@@ -40,9 +41,11 @@ def onto_class(system: System, x: np.ndarray, width: np.ndarray) -> np.ndarray:
     out[:, piv] = np.linalg.solve(C[:, piv], totals[:, None] - C[:, rest] @ out[:, rest].T).T
     if np.any(out[:, piv] < 0):
         names = [system.state_names[i] for i in piv]
-        raise ValueError(f"{key}: the other species drawn in dataset.generator.x0_low / x0_high "
-                         f"exceed the totals {totals.tolist()} of system.x0, so {names} would be "
-                         "negative: narrow the box")
+        raise ValueError(
+            f"{key}: the other species drawn in dataset.generator.x0_low / x0_high "
+            f"exceed the totals {totals.tolist()} of system.x0, so {names} would be "
+            "negative: narrow the box"
+        )
     return out
 
 
@@ -90,14 +93,18 @@ RAMP_STARTS = ("random", "low", "below")
 def check_ramp_options(system: System, input_scale: str, start: str) -> None:
     """Refuse unknown ``input_scale`` / ``start`` values of `ramp_inputs` (naming the key)."""
     if input_scale not in ("linear", "log"):
-        raise ValueError(f"dataset.generator.input_scale: must be 'linear' or 'log', got "
-                         f"{input_scale!r}")
+        raise ValueError(
+            f"dataset.generator.input_scale: must be 'linear' or 'log', got {input_scale!r}"
+        )
     if start not in RAMP_STARTS:
-        raise ValueError(f"dataset.generator.start: must be one of {list(RAMP_STARTS)}, got "
-                         f"{start!r}")
+        raise ValueError(
+            f"dataset.generator.start: must be one of {list(RAMP_STARTS)}, got {start!r}"
+        )
     if input_scale == "log" and np.any(np.asarray(system.input_low) <= 0):
-        raise ValueError("dataset.generator.input_scale: log needs system.input_low > 0, got "
-                         f"{np.asarray(system.input_low).tolist()}")
+        raise ValueError(
+            "dataset.generator.input_scale: log needs system.input_low > 0, got "
+            f"{np.asarray(system.input_low).tolist()}"
+        )
 
 
 def ramp_inputs(
@@ -131,15 +138,15 @@ def ramp_inputs(
     """
     _check_counts(n_trajectories, n_steps)
     if not 0 < tau_low <= tau_high:
-        raise ValueError(f"dataset.tau_low / tau_high: need 0 < tau_low <= tau_high, got "
-                         f"{tau_low}, {tau_high}")
+        raise ValueError(
+            f"dataset.tau_low / tau_high: need 0 < tau_low <= tau_high, got {tau_low}, {tau_high}"
+        )
     check_ramp_options(system, input_scale, start)
     rng = np.random.default_rng(seed)
     x0 = _initial_states(system, n_trajectories, x0_low, x0_high, rng, on_class)
     shape = (n_trajectories, system.n_inputs)
     warp, unwarp = (np.log, np.exp) if input_scale == "log" else (np.asarray, np.asarray)
-    draws = unwarp(rng.uniform(warp(system.input_low), warp(system.input_high),
-                               size=(2, *shape)))
+    draws = unwarp(rng.uniform(warp(system.input_low), warp(system.input_high), size=(2, *shape)))
     floor = np.broadcast_to(np.asarray(system.input_low, float), shape)
     if start == "low":
         lo, hi = floor, draws[0]

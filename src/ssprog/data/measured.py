@@ -52,22 +52,25 @@ def read_trajectories_csv(
         t = g[time_column].to_numpy(float)
         steps = np.diff(t)
         if np.any(steps == 0):
-            raise DataFileError(f"{path}: duplicated time {t[1:][steps == 0][0]} in trajectory "
-                                f"{tid!r}")
+            raise DataFileError(
+                f"{path}: duplicated time {t[1:][steps == 0][0]} in trajectory {tid!r}"
+            )
         if np.any(steps < 0):
             raise DataFileError(f"{path}: time is not increasing in trajectory {tid!r}")
         if len(t) < 2 or not np.allclose(steps, system.dt, rtol=dt_rtol, atol=0):
             raise DataFileError(
                 f"{path}: trajectory {tid!r} is not sampled every system.dt={system.dt} "
                 f"(steps from {steps.min() if len(steps) else 'n/a'} to "
-                f"{steps.max() if len(steps) else 'n/a'})")
+                f"{steps.max() if len(steps) else 'n/a'})"
+            )
         X.append(g[states].to_numpy(float))
         U.append(g[inputs].to_numpy(float)[:-1])
         lengths.add(len(t))
     if len(lengths) != 1:
         raise DataFileError(f"{path}: trajectories differ in length ({sorted(lengths)} samples)")
-    return TrajectoryData(np.stack(X), np.stack(U), system.dt, system.state_names,
-                          system.input_names)
+    return TrajectoryData(
+        np.stack(X), np.stack(U), system.dt, system.state_names, system.input_names
+    )
 
 
 def write_trajectories_csv(data: TrajectoryData, path: str | Path) -> None:

@@ -41,23 +41,27 @@ class TrajectoryData:
     def subset(self, idx: Sequence[int] | np.ndarray) -> TrajectoryData:
         """The trajectories with indices ``idx``."""
         idx = np.asarray(idx, int)
-        return TrajectoryData(self.X[idx], self.U[idx], self.dt, self.state_names,
-                              self.input_names)
+        return TrajectoryData(self.X[idx], self.U[idx], self.dt, self.state_names, self.input_names)
 
     def rest_states(self, tol: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
         """Last states (R, n) and inputs (R, m) of the trajectories that end at rest: the last
         step changes the state and the input by at most ``tol`` relative to their size."""
+
         def rel(a: np.ndarray) -> np.ndarray:
-            return (np.linalg.norm(a[:, -1] - a[:, -2], axis=1)
-                    / np.maximum(np.linalg.norm(a[:, -1], axis=1), 1e-12))
+            return np.linalg.norm(a[:, -1] - a[:, -2], axis=1) / np.maximum(
+                np.linalg.norm(a[:, -1], axis=1), 1e-12
+            )
+
         if self.n_steps < 2:
             raise ValueError("rest states need trajectories of >= 2 transitions")
         change = np.maximum(rel(self.X), rel(self.U))
         ok = change <= tol
         if not ok.any():
-            raise ValueError(f"model.rest_tol={tol:g}: none of the {self.n_trajectories} "
-                             f"training trajectories ends at rest (smallest last-step change "
-                             f"{change.min():.3g}); lengthen them or set model.rest_weight=0")
+            raise ValueError(
+                f"model.rest_tol={tol:g}: none of the {self.n_trajectories} "
+                f"training trajectories ends at rest (smallest last-step change "
+                f"{change.min():.3g}); lengthen them or set model.rest_weight=0"
+            )
         return self.X[ok, -1], self.U[ok, -1]
 
     def snapshots(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -86,8 +90,11 @@ def split_trajectories(n: int, n_val: int, n_test: int, seed: int = 0) -> Split:
             f"trajectories out of {n}"
         )
     perm = np.random.default_rng(seed).permutation(n)
-    return Split(train=np.sort(perm[n_val + n_test:]), val=np.sort(perm[:n_val]),
-                 test=np.sort(perm[n_val:n_val + n_test]))
+    return Split(
+        train=np.sort(perm[n_val + n_test :]),
+        val=np.sort(perm[:n_val]),
+        test=np.sort(perm[n_val : n_val + n_test]),
+    )
 
 
 @dataclass

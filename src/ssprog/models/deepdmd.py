@@ -15,8 +15,14 @@ from ssprog.models.koopman import MIXED_FORMS, KoopmanModel, mixed_features
 
 EXPLICIT_FORMS = ("none", "sep_ux")  # steady state (I - A(u))^-1 Ku psi_u, A not state-dependent
 DEFAULT_STABILITY_WEIGHT = 10.0  # sep_ux without it diverged on the IFFL at lr 1e-2
-ACTIVATIONS = {"relu": nn.ReLU, "elu": nn.ELU, "tanh": nn.Tanh, "gelu": nn.GELU,
-               "silu": nn.SiLU, "softplus": nn.Softplus}
+ACTIVATIONS = {
+    "relu": nn.ReLU,
+    "elu": nn.ELU,
+    "tanh": nn.Tanh,
+    "gelu": nn.GELU,
+    "silu": nn.SiLU,
+    "softplus": nn.Softplus,
+}
 
 
 def dense(n_in: int, n_out: int, width: int, depth: int, activation: str) -> nn.Sequential:
@@ -116,15 +122,20 @@ class DeepKoopman(nn.Module):
         if stability_weight is None:  # auto: the penalty is what keeps sep_ux stable
             stability_weight = DEFAULT_STABILITY_WEIGHT if mixed == "sep_ux" else 0.0
         if stability_weight > 0 and mixed not in EXPLICIT_FORMS:
-            raise ValueError(f"model.stability_weight: only for model.mixed in "
-                             f"{EXPLICIT_FORMS}, whose transition does not depend on the state")
+            raise ValueError(
+                f"model.stability_weight: only for model.mixed in "
+                f"{EXPLICIT_FORMS}, whose transition does not depend on the state"
+            )
         if rest_weight < 0 or (rest_weight > 0 and mixed not in EXPLICIT_FORMS):
-            raise ValueError(f"model.rest_weight: >= 0, and > 0 only for model.mixed in "
-                             f"{EXPLICIT_FORMS} (explicit steady states), got {rest_weight} "
-                             f"with {mixed!r}")
+            raise ValueError(
+                f"model.rest_weight: >= 0, and > 0 only for model.mixed in "
+                f"{EXPLICIT_FORMS} (explicit steady states), got {rest_weight} "
+                f"with {mixed!r}"
+            )
         if stability_penalty not in ("squared", "linear"):
-            raise ValueError(f"model.stability_penalty: 'squared' or 'linear', got "
-                             f"{stability_penalty!r}")
+            raise ValueError(
+                f"model.stability_penalty: 'squared' or 'linear', got {stability_penalty!r}"
+            )
         self.stability_weight, self.stability_radius = stability_weight, stability_radius
         self.stability_penalty = stability_penalty
         self.rest_weight, self.rest_tol = rest_weight, rest_tol
@@ -156,8 +167,9 @@ class DeepKoopman(nn.Module):
         self.conserve = conserve
         if conserve:  # filled by set_conserved (saved with the weights); float64 always, so
             # that the float64 `to_koopman` copy conserves the totals to round-off
-            self.register_buffer("conserved_projector",
-                                 torch.zeros(self.nl, self.nl, dtype=torch.float64))
+            self.register_buffer(
+                "conserved_projector", torch.zeros(self.nl, self.nl, dtype=torch.float64)
+            )
 
     def set_conserved(self, rows: torch.Tensor | np.ndarray) -> None:
         """Conserve the totals ``rows @ z`` (rows (r, n) on the scaled state) exactly."""
@@ -165,8 +177,9 @@ class DeepKoopman(nn.Module):
             raise ValueError("model.conserve is false: this model conserves nothing")
         rows = torch.as_tensor(np.asarray(rows, float), dtype=torch.float64)
         if rows.ndim != 2 or rows.shape[1] != self.n_states or len(rows) == 0:
-            raise ValueError(f"conserved rows must be (r >= 1, {self.n_states}), got "
-                             f"{tuple(rows.shape)}")
+            raise ValueError(
+                f"conserved rows must be (r >= 1, {self.n_states}), got {tuple(rows.shape)}"
+            )
         W = torch.zeros(len(rows), self.nl, dtype=torch.float64)
         W[:, : self.n_states] = rows
         Q = torch.linalg.qr(W.T).Q
@@ -187,8 +200,10 @@ class DeepKoopman(nn.Module):
         trajectories' last samples), for the ``rest_weight`` term; not saved with the model."""
         z, v = (torch.as_tensor(np.asarray(a, float), dtype=self.Kx.dtype) for a in (z, v))
         if z.ndim != 2 or v.ndim != 2 or len(z) != len(v) or len(z) == 0:
-            raise ValueError(f"rest states: need (R >= 1, n) states and (R, m) inputs, got "
-                             f"{tuple(z.shape)} and {tuple(v.shape)}")
+            raise ValueError(
+                f"rest states: need (R >= 1, n) states and (R, m) inputs, got "
+                f"{tuple(z.shape)} and {tuple(v.shape)}"
+            )
         self.register_buffer("rest_z", z, persistent=False)
         self.register_buffer("rest_v", v, persistent=False)
 
@@ -215,8 +230,9 @@ class DeepKoopman(nn.Module):
             raise RuntimeError("model.conserve=true but set_conserved was never called")
         return P.to(dtype)
 
-    def fit_observables(self, z: np.ndarray, v: np.ndarray, x_scaler: Standardizer,
-                        u_scaler: Standardizer) -> None:
+    def fit_observables(
+        self, z: np.ndarray, v: np.ndarray, x_scaler: Standardizer, u_scaler: Standardizer
+    ) -> None:
         """Fit the fixed dictionaries (``x_observables``, ``u_observables``) on scaled training
         states z (..., n) and inputs v (..., m); their fitted data are buffers, saved with the
         weights."""
@@ -227,8 +243,10 @@ class DeepKoopman(nn.Module):
 
     def _check_observables_fitted(self) -> None:
         if hasattr(self, "observables_fitted") and not bool(self.observables_fitted):
-            raise RuntimeError("model.x_observables / model.u_observables: fit_observables was "
-                               "never called (the fixed dictionaries need the training data)")
+            raise RuntimeError(
+                "model.x_observables / model.u_observables: fit_observables was "
+                "never called (the fixed dictionaries need the training data)"
+            )
 
     def psi_x(self, z: torch.Tensor) -> torch.Tensor:
         """State-inclusive state observables [z; d(z); phi_x(z)]."""
@@ -250,8 +268,9 @@ class DeepKoopman(nn.Module):
         """Mixed observables of the ``full`` form."""
         return self.phi_xu(torch.cat([z, v], dim=-1))
 
-    def step(self, psi: torch.Tensor, v: torch.Tensor,
-             pu: torch.Tensor | None = None) -> torch.Tensor:
+    def step(
+        self, psi: torch.Tensor, v: torch.Tensor, pu: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """One lifted step psi+ = Kx psi + Kxu psi_xu + Ku psi_u(v) (``pu``: psi_u(v) if
         already computed)."""
         pu = self.psi_u(v) if pu is None else pu
@@ -259,11 +278,15 @@ class DeepKoopman(nn.Module):
         if self.mixed == "full":
             out = out + self.psi_xu(psi[..., : self.n_states], v) @ self.Kxu.T
         elif self.mixed == "sep_xu":  # M_x on the re-lifted state (implicit steady state)
-            out = out + mixed_features("sep_xu", self.psi_x(psi[..., : self.n_states]),
-                                       pu[..., : self.mixed_inputs]) @ self.Kxu.T
+            out = (
+                out
+                + mixed_features(
+                    "sep_xu", self.psi_x(psi[..., : self.n_states]), pu[..., : self.mixed_inputs]
+                )
+                @ self.Kxu.T
+            )
         elif self.mixed == "sep_ux":
-            out = out + mixed_features("sep_ux", psi,
-                                       pu[..., : self.mixed_inputs]) @ self.Kxu.T
+            out = out + mixed_features("sep_ux", psi, pu[..., : self.mixed_inputs]) @ self.Kxu.T
         if self.conserve:  # (I - P) out + P psi: the totals W psi carried over exactly
             out = out - (out - psi) @ self.conserved_projector.to(out.dtype)
         return out
@@ -327,8 +350,9 @@ class DeepKoopman(nn.Module):
             total = total + self.multistep_weight * multi
         if self.stability_weight > 0:
             if self.mixed == "sep_ux":  # A(u) at the batch's inputs and its box corners
-                excess = torch.relu(spectral_bound(self.transition(input_box(v))) -
-                                    self.stability_radius)
+                excess = torch.relu(
+                    spectral_bound(self.transition(input_box(v))) - self.stability_radius
+                )
             else:  # one matrix, Kx (N^T Kx N on the class): its exact spectral radius
                 A = self.Kx
                 if self.conserve:
@@ -338,8 +362,9 @@ class DeepKoopman(nn.Module):
                 excess = torch.relu(rho - self.stability_radius)
             # linear: an exact penalty (a large enough weight keeps rho <= radius exactly);
             # squared: smooth, but the optimum always leaves an O(1/weight) violation
-            terms["stability"] = (excess if self.stability_penalty == "linear"
-                                  else excess.pow(2)).mean()
+            terms["stability"] = (
+                excess if self.stability_penalty == "linear" else excess.pow(2)
+            ).mean()
             total = total + self.stability_weight * terms["stability"]
         if self.rest_weight > 0:
             terms["rest"] = self.rest_loss()
@@ -366,9 +391,16 @@ class DeepKoopman(nn.Module):
             Kx, Ku = Kx - P @ Kx + P, Ku - P @ Ku
             Kxu = None if Kxu is None else Kxu - P @ Kxu
         return KoopmanModel(
-            Kx=Kx, Ku=Ku, Kxu=Kxu,
-            lift_x=net.psi_x, lift_u=net.psi_u,
+            Kx=Kx,
+            Ku=Ku,
+            Kxu=Kxu,
+            lift_x=net.psi_x,
+            lift_u=net.psi_u,
             lift_xu=net.psi_xu if self.mixed == "full" else None,
-            x_scaler=x_scaler, u_scaler=u_scaler, n_states=self.n_states,
-            n_inputs=self.n_inputs, mixed=self.mixed, info={"estimator": "deepdmd"},
+            x_scaler=x_scaler,
+            u_scaler=u_scaler,
+            n_states=self.n_states,
+            n_inputs=self.n_inputs,
+            mixed=self.mixed,
+            info={"estimator": "deepdmd"},
         )

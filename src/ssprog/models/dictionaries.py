@@ -80,12 +80,15 @@ class Polynomial(FeatureMap):
     keeps only the univariate terms p_k(z_i), k = 2..degree (d (degree - 1) features).
     """
 
-    def __init__(self, n_in: int, degree: int = 2, family: str = "monomials",
-                 interactions: bool = True) -> None:
+    def __init__(
+        self, n_in: int, degree: int = 2, family: str = "monomials", interactions: bool = True
+    ) -> None:
         super().__init__()
         if family not in POLY_FAMILIES:
-            raise ValueError(f"observables.kind: unknown polynomial family {family!r} "
-                             f"(known: {list(POLY_FAMILIES)})")
+            raise ValueError(
+                f"observables.kind: unknown polynomial family {family!r} "
+                f"(known: {list(POLY_FAMILIES)})"
+            )
         if degree < 1:
             raise ValueError(f"observables.degree: must be >= 1, got {degree}")
         self.n_in, self.degree, self.family = n_in, degree, family
@@ -94,12 +97,16 @@ class Polynomial(FeatureMap):
         for k in range(degree + 1):
             c = np.eye(degree + 1)[k] if to_power is None else to_power(np.eye(k + 1)[k])
             coef[k, : len(c)] = c
-        exps = [np.bincount(c, minlength=n_in) for d in range(2, degree + 1)
-                for c in itertools.combinations_with_replacement(range(n_in), d)
-                if interactions or len(set(c)) == 1]
+        exps = [
+            np.bincount(c, minlength=n_in)
+            for d in range(2, degree + 1)
+            for c in itertools.combinations_with_replacement(range(n_in), d)
+            if interactions or len(set(c)) == 1
+        ]
         self.register_buffer("coef", torch.as_tensor(coef, dtype=torch.float64), persistent=False)
-        self.register_buffer("exponents", torch.as_tensor(np.array(exps, int).reshape(-1, n_in)),
-                             persistent=False)
+        self.register_buffer(
+            "exponents", torch.as_tensor(np.array(exps, int).reshape(-1, n_in)), persistent=False
+        )
 
     @property
     def n_features(self) -> int:
@@ -121,17 +128,26 @@ class RBF(FeatureMap):
     gaussian: exp(-r^2 / width^2); thinplate: r^2 log r (with r scaled by ``width``).
     """
 
-    def __init__(self, n_in: int, n_centres: int = 10, rbf: str = "gaussian",
-                 centres: str = "kmeans", width: float = 1.0, seed: int = 0) -> None:
+    def __init__(
+        self,
+        n_in: int,
+        n_centres: int = 10,
+        rbf: str = "gaussian",
+        centres: str = "kmeans",
+        width: float = 1.0,
+        seed: int = 0,
+    ) -> None:
         super().__init__()
         if rbf not in RBF_KINDS:
             raise ValueError(f"observables.rbf: unknown {rbf!r} (known: {list(RBF_KINDS)})")
         if centres not in CENTRE_METHODS:
-            raise ValueError(f"observables.centres: unknown {centres!r} "
-                             f"(known: {list(CENTRE_METHODS)})")
+            raise ValueError(
+                f"observables.centres: unknown {centres!r} (known: {list(CENTRE_METHODS)})"
+            )
         if n_centres < 1 or not width > 0:
-            raise ValueError(f"observables: need n_centres >= 1 and width > 0, got {n_centres}, "
-                             f"{width}")
+            raise ValueError(
+                f"observables: need n_centres >= 1 and width > 0, got {n_centres}, {width}"
+            )
         self.n_in, self.rbf, self.method, self.width, self.seed = n_in, rbf, centres, width, seed
         self.register_buffer("centres", torch.zeros(n_centres, n_in, dtype=torch.float64))
 
@@ -143,8 +159,9 @@ class RBF(FeatureMap):
         z = np.unique(np.asarray(z, float).reshape(-1, self.n_in), axis=0)
         k = self.n_features
         if len(z) < k:
-            raise ValueError(f"observables.n_centres: {k} centres but only {len(z)} distinct "
-                             "training points")
+            raise ValueError(
+                f"observables.n_centres: {k} centres but only {len(z)} distinct training points"
+            )
         if self.method == "kmeans":
             c, _ = kmeans2(z, k, minit="++", seed=self.seed)
         else:
@@ -169,15 +186,22 @@ class Hill(FeatureMap):
     a constant observable only one of them adds anything: one form per map.
     """
 
-    def __init__(self, n_in: int, K: Sequence[float] = (0.1, 1.0, 10.0), hill: float = 1.0,
-                 form: str = "repressing") -> None:
+    def __init__(
+        self,
+        n_in: int,
+        K: Sequence[float] = (0.1, 1.0, 10.0),
+        hill: float = 1.0,
+        form: str = "repressing",
+    ) -> None:
         super().__init__()
         K = np.array([float(k) for k in ([K] if np.isscalar(K) else K)])
         if form not in HILL_FORMS:
             raise ValueError(f"observables.form: unknown {form!r} (known: {list(HILL_FORMS)})")
         if not len(K) or not np.all(K > 0) or not hill > 0:
-            raise ValueError(f"observables.K: need a non-empty grid of K > 0 and hill > 0, got "
-                             f"K={K.tolist()}, hill={hill}")
+            raise ValueError(
+                f"observables.K: need a non-empty grid of K > 0 and hill > 0, got "
+                f"K={K.tolist()}, hill={hill}"
+            )
         self.n_in, self.hill, self.form = n_in, float(hill), form
         self.register_buffer("K", torch.as_tensor(K, dtype=torch.float64), persistent=False)
         self.register_buffer("mean", torch.zeros(n_in, dtype=torch.float64))
@@ -236,18 +260,32 @@ def build_features(specs: Sequence[Mapping], n_in: int, key: str = "observables"
             if kind == "identity":
                 continue
             if kind in POLY_FAMILIES:
-                parts.append(Polynomial(n_in, degree=int(spec.get("degree", 2)), family=kind,
-                                        interactions=bool(spec.get("interactions", True))))
+                parts.append(
+                    Polynomial(
+                        n_in,
+                        degree=int(spec.get("degree", 2)),
+                        family=kind,
+                        interactions=bool(spec.get("interactions", True)),
+                    )
+                )
             elif kind == "rbf":
-                parts.append(RBF(n_in, **{k: spec[k] for k in
-                                          ("n_centres", "rbf", "centres", "width", "seed")
-                                          if k in spec}))
+                parts.append(
+                    RBF(
+                        n_in,
+                        **{
+                            k: spec[k]
+                            for k in ("n_centres", "rbf", "centres", "width", "seed")
+                            if k in spec
+                        },
+                    )
+                )
             elif kind == "hill":
-                parts.append(Hill(n_in, **{k: spec[k] for k in ("K", "hill", "form")
-                                           if k in spec}))
+                parts.append(Hill(n_in, **{k: spec[k] for k in ("K", "hill", "form") if k in spec}))
             else:
-                raise ValueError(f"observables.kind: unknown {kind!r} "
-                                 f"(known: identity, {', '.join(POLY_FAMILIES)}, rbf, hill)")
+                raise ValueError(
+                    f"observables.kind: unknown {kind!r} "
+                    f"(known: identity, {', '.join(POLY_FAMILIES)}, rbf, hill)"
+                )
         except ValueError as err:
             raise ValueError(f"{key}[{i}].{str(err).removeprefix('observables.')}") from None
     return Concat(parts, n_in=n_in)

@@ -15,12 +15,15 @@ from torch import nn
 from ssprog.data.trajectories import Standardizer, TrajectoryData
 from ssprog.models.koopman import KoopmanModel
 
-VERTEX_NOTE = ("DMDc: the predicted steady state is affine in u, so a linear objective is "
-               "optimal at a vertex of the input box (paper, Sec. III-A)")
+VERTEX_NOTE = (
+    "DMDc: the predicted steady state is affine in u, so a linear objective is "
+    "optimal at a vertex of the input box (paper, Sec. III-A)"
+)
 
 
-def solve_lstsq(G: np.ndarray, Y: np.ndarray, rank: int | None = None,
-                alpha: float | np.ndarray = 0.0) -> np.ndarray:
+def solve_lstsq(
+    G: np.ndarray, Y: np.ndarray, rank: int | None = None, alpha: float | np.ndarray = 0.0
+) -> np.ndarray:
     """W minimising ||G W - Y||_F (rows are samples) with numpy's least squares.
 
     ``rank`` keeps the leading singular directions of G (truncated SVD); ``alpha`` > 0 adds
@@ -48,22 +51,32 @@ def fit_facts(G: np.ndarray, Y: np.ndarray, W: np.ndarray) -> dict[str, float]:
     """Size, conditioning and relative residual of a least-squares fit (for logging)."""
     s = np.linalg.svd(G, compute_uv=False)
     tol = s.max() * max(G.shape) * np.finfo(float).eps
-    return {"fit_n_samples": float(G.shape[0]), "fit_n_regressors": float(G.shape[1]),
-            "fit_regressor_rank": float((s > tol).sum()),
-            "fit_regressor_condition": float(s.max() / max(s.min(), 1e-300)),
-            "fit_rel_residual": float(np.linalg.norm(G @ W - Y) / np.linalg.norm(Y))}
+    return {
+        "fit_n_samples": float(G.shape[0]),
+        "fit_n_regressors": float(G.shape[1]),
+        "fit_regressor_rank": float((s > tol).sum()),
+        "fit_regressor_condition": float(s.max() / max(s.min(), 1e-300)),
+        "fit_rel_residual": float(np.linalg.norm(G @ W - Y) / np.linalg.norm(Y)),
+    }
 
 
 class DMDc(nn.Module):
     """DMDc with optional offset (``affine``), rank truncation and the two-stage variant
     (A, c from unforced trajectories first, then B with them fixed)."""
 
-    def __init__(self, n_states: int, n_inputs: int, affine: bool = False,
-                 rank: int | None = None, two_stage: bool = False) -> None:
+    def __init__(
+        self,
+        n_states: int,
+        n_inputs: int,
+        affine: bool = False,
+        rank: int | None = None,
+        two_stage: bool = False,
+    ) -> None:
         super().__init__()
         if rank is not None and not 1 <= rank <= n_states + n_inputs + int(affine):
-            raise ValueError(f"model.rank: must be in 1..{n_states + n_inputs + int(affine)}, "
-                             f"got {rank}")
+            raise ValueError(
+                f"model.rank: must be in 1..{n_states + n_inputs + int(affine)}, got {rank}"
+            )
         self.n_states, self.n_inputs = n_states, n_inputs
         self.affine, self.rank, self.two_stage = affine, rank, two_stage
         self.register_buffer("A", torch.zeros(n_states, n_states, dtype=torch.float64))
@@ -77,8 +90,12 @@ class DMDc(nn.Module):
             cols.append(np.ones((len(xp), 1)))
         return np.hstack(cols)
 
-    def fit(self, train: TrajectoryData, x_scaler: Standardizer | None = None,
-            u_scaler: Standardizer | None = None) -> dict[str, float]:
+    def fit(
+        self,
+        train: TrajectoryData,
+        x_scaler: Standardizer | None = None,
+        u_scaler: Standardizer | None = None,
+    ) -> dict[str, float]:
         """Least-squares fit on the snapshot matrices of ``train`` (physical units; the
         scalers are not used by the fit). Returns facts to log."""
         n, m = self.n_states, self.n_inputs
@@ -87,7 +104,7 @@ class DMDc(nn.Module):
             xp, xf, up = (a.T for a in train.snapshots())
             G = self._design(xp, up)
             W = solve_lstsq(G, xf, self.rank)
-            A, B = W[:n].T, W[n:n + m].T
+            A, B = W[:n].T, W[n : n + m].T
             c = W[n + m].T if self.affine else np.zeros(n)
             facts = fit_facts(G, xf, W)
         else:
@@ -95,7 +112,8 @@ class DMDc(nn.Module):
                 raise ValueError(
                     "model.two_stage: needs both unforced (u = 0) and forced training "
                     f"trajectories, got {int(unforced.sum())} of {len(unforced)} unforced "
-                    "(set dataset.generator.n_unforced > 0)")
+                    "(set dataset.generator.n_unforced > 0)"
+                )
             xp0, xf0, _ = (a.T for a in train.subset(np.flatnonzero(unforced)).snapshots())
             G0 = self._design(xp0, None)
             W0 = solve_lstsq(G0, xf0, self.rank)
@@ -125,11 +143,17 @@ class DMDc(nn.Module):
         Kx = A * sx[None, :] / sx[:, None]
         offset = (A @ mx + B @ mu + c - mx) / sx
         Ku = torch.cat([B * su[None, :] / sx[:, None], offset[:, None]], dim=1)
-        return KoopmanModel(Kx=Kx, Ku=Ku, lift_x=_identity, lift_u=_with_constant,
-                            x_scaler=x_scaler, u_scaler=u_scaler, n_states=self.n_states,
-                            n_inputs=self.n_inputs,
-                            info={"estimator": "dmdc", "steady_state_affine_in_u": True,
-                                  "note": VERTEX_NOTE})
+        return KoopmanModel(
+            Kx=Kx,
+            Ku=Ku,
+            lift_x=_identity,
+            lift_u=_with_constant,
+            x_scaler=x_scaler,
+            u_scaler=u_scaler,
+            n_states=self.n_states,
+            n_inputs=self.n_inputs,
+            info={"estimator": "dmdc", "steady_state_affine_in_u": True, "note": VERTEX_NOTE},
+        )
 
 
 def _identity(z: torch.Tensor) -> torch.Tensor:

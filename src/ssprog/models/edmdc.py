@@ -50,34 +50,41 @@ class EDMDc(nn.Module):
     ) -> None:
         super().__init__()
         if mixed not in EDMDC_MIXED:
-            raise ValueError(f"model.mixed: {mixed!r} is not available for EDMDc "
-                             f"(known: {list(EDMDC_MIXED)})")
+            raise ValueError(
+                f"model.mixed: {mixed!r} is not available for EDMDc (known: {list(EDMDC_MIXED)})"
+            )
         if alpha < 0:
             raise ValueError(f"model.alpha: must be >= 0, got {alpha}")
         if alpha_mixed is not None and (alpha_mixed < 0 or mixed == "none" or rank is not None):
-            raise ValueError(f"model.alpha_mixed: must be >= 0 and needs model.mixed != none "
-                             f"and no model.rank, got {alpha_mixed} (mixed={mixed!r}, "
-                             f"rank={rank})")
+            raise ValueError(
+                f"model.alpha_mixed: must be >= 0 and needs model.mixed != none "
+                f"and no model.rank, got {alpha_mixed} (mixed={mixed!r}, "
+                f"rank={rank})"
+            )
         if rank is not None and (rank < 1 or alpha > 0):
-            raise ValueError(f"model.rank: must be >= 1 and not combined with model.alpha > 0, "
-                             f"got rank={rank}, alpha={alpha}")
+            raise ValueError(
+                f"model.rank: must be >= 1 and not combined with model.alpha > 0, "
+                f"got rank={rank}, alpha={alpha}"
+            )
         self.n_states, self.n_inputs = n_states, n_inputs
         self.mixed, self.alpha, self.rank = mixed, alpha, rank
         self.alpha_mixed = alpha if alpha_mixed is None else alpha_mixed
-        self.lift_x = StateInclusive(build_features(x_observables, n_states,
-                                                    "model.x_observables"))
-        self.lift_u = StateInclusive(build_features(u_observables, n_inputs,
-                                                    "model.u_observables"),
-                                     constant=input_constant)
+        self.lift_x = StateInclusive(build_features(x_observables, n_states, "model.x_observables"))
+        self.lift_u = StateInclusive(
+            build_features(u_observables, n_inputs, "model.u_observables"), constant=input_constant
+        )
         nl, ml = self.lift_x.n_out, self.lift_u.n_out
         if mixed_inputs is not None and not 1 <= mixed_inputs <= ml:
-            raise ValueError(f"model.mixed_inputs: must be in 1..{ml} (input observables) or "
-                             f"null, got {mixed_inputs}")
+            raise ValueError(
+                f"model.mixed_inputs: must be in 1..{ml} (input observables) or "
+                f"null, got {mixed_inputs}"
+            )
         self.mixed_inputs = ml if mixed_inputs is None else mixed_inputs
         self.register_buffer("Kx", torch.zeros(nl, nl, dtype=torch.float64))
         self.register_buffer("Ku", torch.zeros(nl, ml, dtype=torch.float64))
-        self.register_buffer("Kxu", torch.zeros(nl, nl * ml if mixed != "none" else 0,
-                                                dtype=torch.float64))
+        self.register_buffer(
+            "Kxu", torch.zeros(nl, nl * ml if mixed != "none" else 0, dtype=torch.float64)
+        )
         self.register_buffer("fitted", torch.tensor(False))
 
     def _mixed_mask(self) -> torch.Tensor:
@@ -85,7 +92,7 @@ class EDMDc(nn.Module):
         ``mixed_inputs`` input observables, never with the constant."""
         nl, ml = self.lift_x.n_out, self.lift_u.n_out
         u_ok = torch.ones(ml, dtype=torch.float64)
-        u_ok[self.mixed_inputs:] = 0.0
+        u_ok[self.mixed_inputs :] = 0.0
         if self.lift_u.constant:
             u_ok[-1] = 0.0
         return mixed_features(self.mixed, torch.ones(nl, dtype=torch.float64), u_ok) > 0
@@ -97,8 +104,9 @@ class EDMDc(nn.Module):
             parts.append(mixed_features(self.mixed, psi_x, psi_u)[..., self._mixed_mask()])
         return torch.cat(parts, dim=-1)
 
-    def fit(self, train: TrajectoryData, x_scaler: Standardizer,
-            u_scaler: Standardizer) -> dict[str, float]:
+    def fit(
+        self, train: TrajectoryData, x_scaler: Standardizer, u_scaler: Standardizer
+    ) -> dict[str, float]:
         """Fit the dictionaries (RBF centres) and the Koopman blocks on scaled training data."""
         z = x_scaler.transform(train.X)
         v = u_scaler.transform(train.U)
@@ -111,17 +119,20 @@ class EDMDc(nn.Module):
         Y = px[:, 1:].reshape(-1, self.lift_x.n_out).numpy()
         nl, ml = self.lift_x.n_out, self.lift_u.n_out
         penalty = np.full(self.n_regressors, float(self.alpha))
-        penalty[nl + ml:] = self.alpha_mixed
+        penalty[nl + ml :] = self.alpha_mixed
         W = solve_lstsq(G, Y, self.rank, penalty).T  # (nL, p)
         self.Kx.copy_(torch.as_tensor(W[:, :nl]))
-        self.Ku.copy_(torch.as_tensor(W[:, nl:nl + ml]))
+        self.Ku.copy_(torch.as_tensor(W[:, nl : nl + ml]))
         if self.mixed != "none":
             self.Kxu.zero_()
-            self.Kxu[:, self._mixed_mask()] = torch.as_tensor(W[:, nl + ml:])
+            self.Kxu[:, self._mixed_mask()] = torch.as_tensor(W[:, nl + ml :])
         self.fitted.fill_(True)
         facts = fit_facts(G, Y, W.T)
-        facts.update(n_lift_x=float(nl), n_lift_u=float(ml),
-                     fit_Kx_spectral_radius=float(np.abs(np.linalg.eigvals(W[:, :nl])).max()))
+        facts.update(
+            n_lift_x=float(nl),
+            n_lift_u=float(ml),
+            fit_Kx_spectral_radius=float(np.abs(np.linalg.eigvals(W[:, :nl])).max()),
+        )
         return facts
 
     @property
@@ -136,10 +147,15 @@ class EDMDc(nn.Module):
             raise RuntimeError("EDMDc.to_koopman: the model has not been fitted")
         est = copy.deepcopy(self).double().eval()
         return KoopmanModel(
-            Kx=est.Kx.clone(), Ku=est.Ku.clone(),
+            Kx=est.Kx.clone(),
+            Ku=est.Ku.clone(),
             Kxu=est.Kxu.clone() if self.mixed != "none" else None,
-            lift_x=est.lift_x, lift_u=est.lift_u, x_scaler=x_scaler, u_scaler=u_scaler,
-            n_states=self.n_states, n_inputs=self.n_inputs, mixed=self.mixed,
-            info={"estimator": "edmdc", "n_lift_x": est.lift_x.n_out,
-                  "n_lift_u": est.lift_u.n_out},
+            lift_x=est.lift_x,
+            lift_u=est.lift_u,
+            x_scaler=x_scaler,
+            u_scaler=u_scaler,
+            n_states=self.n_states,
+            n_inputs=self.n_inputs,
+            mixed=self.mixed,
+            info={"estimator": "edmdc", "n_lift_x": est.lift_x.n_out, "n_lift_u": est.lift_u.n_out},
         )

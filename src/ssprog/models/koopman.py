@@ -61,8 +61,9 @@ class KoopmanModel:
         """Number of state observables n_L."""
         return self.Kx.shape[0]
 
-    def psi_xu(self, psi_x: torch.Tensor, psi_u: torch.Tensor, z: torch.Tensor,
-               v: torch.Tensor) -> torch.Tensor:
+    def psi_xu(
+        self, psi_x: torch.Tensor, psi_u: torch.Tensor, z: torch.Tensor, v: torch.Tensor
+    ) -> torch.Tensor:
         """Mixed observables for this model's form: ``sep_ux`` uses the propagated psi_x,
         ``sep_xu`` re-lifts the state part z (so its steady state is implicit in x_e)."""
         if self.mixed == "full":

@@ -9,6 +9,13 @@ from ssprog.programming.steady_state import (
 )
 
 __all__ = [
-    "AssumptionViolation", "Objective", "ProgramResult", "Ratio", "SteadyStateMap", "TargetPoint",
-    "TargetState", "check_assumption2", "solve_program",
+    "AssumptionViolation",
+    "Objective",
+    "ProgramResult",
+    "Ratio",
+    "SteadyStateMap",
+    "TargetPoint",
+    "TargetState",
+    "check_assumption2",
+    "solve_program",
 ]

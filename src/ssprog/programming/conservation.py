@@ -91,7 +91,8 @@ class ClassSteadyStateMap:
         if m.mixed not in CLASS_FORMS:
             raise NotImplementedError(
                 f"model.mixed={m.mixed!r}: steady states on a conservation class are only "
-                f"available for the explicit forms {CLASS_FORMS}")
+                f"available for the explicit forms {CLASS_FORMS}"
+            )
         W = conserved_rows(m, self.C)
         N = null_space(W)
         Q, R = np.linalg.qr(W.T)
@@ -128,8 +129,9 @@ class ClassSteadyStateMap:
             return []
         return [lambda u: 1.0 - margin - self.class_spectral_radius(u)]
 
-    def solution_report(self, u: np.ndarray | torch.Tensor,
-                        margin: float | None = None) -> dict[str, float]:
+    def solution_report(
+        self, u: np.ndarray | torch.Tensor, margin: float | None = None
+    ) -> dict[str, float]:
         """Facts to log for u*: re-lift gap and the spectral radius on the class."""
         u = torch.as_tensor(np.asarray(u, float))
         with torch.no_grad():

@@ -69,8 +69,12 @@ class Ratio(Objective):
 class TargetPoint(Objective):
     """J = sum_i w_i (x_e[i] - target_i)^2 over the given states, minimised."""
 
-    def __init__(self, indices: Sequence[int], target: Sequence[float],
-                 weights: Sequence[float] | None = None) -> None:
+    def __init__(
+        self,
+        indices: Sequence[int],
+        target: Sequence[float],
+        weights: Sequence[float] | None = None,
+    ) -> None:
         if len(indices) != len(target):
             raise ValueError("program.target_point: indices and values differ in length")
         self.indices, self.sense = list(indices), "min"

@@ -43,9 +43,14 @@ def _value_and_grad(fn: Callable[[torch.Tensor], torch.Tensor], u: np.ndarray):
     return out.detach().numpy(), jac.numpy()
 
 
-def start_points(bounds: Sequence[tuple[float, float]], loss_of_batch: Callable[[np.ndarray],
-                 np.ndarray], n_grid: int = 11, n_best: int = 3, corners: bool = True,
-                 centre: bool = True) -> np.ndarray:
+def start_points(
+    bounds: Sequence[tuple[float, float]],
+    loss_of_batch: Callable[[np.ndarray], np.ndarray],
+    n_grid: int = 11,
+    n_best: int = 3,
+    corners: bool = True,
+    centre: bool = True,
+) -> np.ndarray:
     """Box corners, the centre and the ``n_best`` best points of an ``n_grid``^m grid."""
     lo, hi = np.array(bounds, float).T
     pts = []
@@ -91,43 +96,81 @@ def solve_program(
                 vals = np.where(np.all(g.reshape(len(U), -1) >= 0, axis=1), vals, np.inf)
         return vals
 
-    cons = [{"type": "ineq",
-             "fun": (lambda u, c=c: np.atleast_1d(_value_and_grad(c, u)[0])),
-             "jac": (lambda u, c=c: np.atleast_2d(_value_and_grad(c, u)[1]))}
-            for c in constraints]
+    cons = [
+        {
+            "type": "ineq",
+            "fun": (lambda u, c=c: np.atleast_1d(_value_and_grad(c, u)[0])),
+            "jac": (lambda u, c=c: np.atleast_2d(_value_and_grad(c, u)[1])),
+        }
+        for c in constraints
+    ]
     starts = start_points(bounds, batch_loss, n_grid, n_best, corners, centre)
     records = []
     for u0 in starts:
         try:
-            res = minimize(lambda u: _value_and_grad(loss, u), u0, jac=True, method="SLSQP",
-                           bounds=list(zip(lo, hi, strict=True)), constraints=cons,
-                           options={"maxiter": maxiter, "ftol": ftol})
+            res = minimize(
+                lambda u: _value_and_grad(loss, u),
+                u0,
+                jac=True,
+                method="SLSQP",
+                bounds=list(zip(lo, hi, strict=True)),
+                constraints=cons,
+                options={"maxiter": maxiter, "ftol": ftol},
+            )
             u = np.clip(res.x, lo, hi)
-            feasible = all(np.all(np.atleast_1d(_value_and_grad(c, u)[0]) >= -1e-8)
-                           for c in constraints)
-            records.append({"u0": u0.tolist(), "u": u.tolist(), "loss": float(res.fun),
-                            "success": bool(res.success), "feasible": feasible,
-                            "message": str(res.message), "nit": int(res.nit)})
+            feasible = all(
+                np.all(np.atleast_1d(_value_and_grad(c, u)[0]) >= -1e-8) for c in constraints
+            )
+            records.append(
+                {
+                    "u0": u0.tolist(),
+                    "u": u.tolist(),
+                    "loss": float(res.fun),
+                    "success": bool(res.success),
+                    "feasible": feasible,
+                    "message": str(res.message),
+                    "nit": int(res.nit),
+                }
+            )
         except (RuntimeError, ValueError, np.linalg.LinAlgError) as err:
-            records.append({"u0": u0.tolist(), "u": None, "loss": float("inf"),
-                            "success": False, "feasible": False, "message": str(err), "nit": 0})
+            records.append(
+                {
+                    "u0": u0.tolist(),
+                    "u": None,
+                    "loss": float("inf"),
+                    "success": False,
+                    "feasible": False,
+                    "message": str(err),
+                    "nit": 0,
+                }
+            )
     ok = [r for r in records if r["u"] is not None and r["feasible"] and np.isfinite(r["loss"])]
     if not ok and constraints and not any(r["feasible"] for r in records):
         raise AssumptionViolation(
             f"no feasible input: the program's constraints (the model's stability, "
             f"rho(A(u)) <= 1 - margin) fail at every one of {len(records)} starts and at every "
             "point SLSQP reached; the model is unstable everywhere tried in the box, no u* "
-            "is reported")
+            "is reported"
+        )
     if not ok:
-        raise RuntimeError("steady-state program failed from every start: "
-                           + "; ".join(sorted({r["message"] for r in records})))
+        raise RuntimeError(
+            "steady-state program failed from every start: "
+            + "; ".join(sorted({r["message"] for r in records}))
+        )
     best = min(ok, key=lambda r: r["loss"])
     u_star = np.array(best["u"])
     with torch.no_grad():
         x_pred = steady_state(torch.as_tensor(u_star)).numpy()
     span = np.maximum(hi - lo, 1e-12)
-    active = [f"u{j}={'low' if u_star[j] - lo[j] < 1e-6 * span[j] else 'high'}"
-              for j in range(len(u_star))
-              if min(u_star[j] - lo[j], hi[j] - u_star[j]) < 1e-6 * span[j]]
-    return ProgramResult(u_star=u_star, x_pred=x_pred, j_pred=float(objective.value(x_pred)),
-                         active_bounds=active, starts=records)
+    active = [
+        f"u{j}={'low' if u_star[j] - lo[j] < 1e-6 * span[j] else 'high'}"
+        for j in range(len(u_star))
+        if min(u_star[j] - lo[j], hi[j] - u_star[j]) < 1e-6 * span[j]
+    ]
+    return ProgramResult(
+        u_star=u_star,
+        x_pred=x_pred,
+        j_pred=float(objective.value(x_pred)),
+        active_bounds=active,
+        starts=records,
+    )

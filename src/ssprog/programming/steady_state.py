@@ -65,13 +65,16 @@ def spectral_facts(K: np.ndarray | torch.Tensor) -> dict[str, float]:
     }
 
 
-def check_assumption2(Kx: np.ndarray | torch.Tensor, max_spectral_radius: float = 1.0,
-                      min_distance: float = 1e-6) -> dict[str, float]:
+def check_assumption2(
+    Kx: np.ndarray | torch.Tensor, max_spectral_radius: float = 1.0, min_distance: float = 1e-6
+) -> dict[str, float]:
     """Spectral facts of Kx; raise `AssumptionViolation` when I - Kx is (numerically) singular
     or the spectral radius is not below ``max_spectral_radius``."""
     facts = spectral_facts(Kx)
-    if (facts["eig_distance_to_1"] < min_distance
-            or facts["I_minus_Kx_condition"] > 1 / min_distance):
+    if (
+        facts["eig_distance_to_1"] < min_distance
+        or facts["I_minus_Kx_condition"] > 1 / min_distance
+    ):
         closest = complex(facts["eig_closest_to_1_real"], facts["eig_closest_to_1_imag"])
         raise AssumptionViolation(
             f"Assumption 2 fails: Kx has an eigenvalue at {closest:.6g} (distance to 1: "
@@ -93,9 +96,12 @@ def rowwise_jacobian(fn, z: torch.Tensor, create_graph: bool = False) -> torch.T
         if not z.requires_grad:
             z = z.detach().requires_grad_(True)
         out = fn(z)
-        cols = [torch.autograd.grad(out[:, i].sum(), z, retain_graph=True,
-                                    create_graph=create_graph, allow_unused=True)[0]
-                for i in range(out.shape[-1])]
+        cols = [
+            torch.autograd.grad(
+                out[:, i].sum(), z, retain_graph=True, create_graph=create_graph, allow_unused=True
+            )[0]
+            for i in range(out.shape[-1])
+        ]
     cols = [torch.zeros_like(z) if c is None else c for c in cols]
     return torch.stack(cols, -2)
 
@@ -174,8 +180,10 @@ class SteadyStateMap:
 
     def stability_constraint(self, margin: float):
         """g(u) = 1 - margin - rho(A(u)) >= 0, for `solve_program`'s ``constraints``."""
+
         def g(u: torch.Tensor) -> torch.Tensor:
             return 1.0 - margin - self.spectral_radius(u)
+
         return g
 
     def constraints(self, margin: float | None) -> list:
@@ -213,8 +221,9 @@ class SteadyStateMap:
         shape = z.shape[:-1]
         z2, v2 = z.reshape(-1, z.shape[-1]), v.reshape(-1, v.shape[-1])
         pu = self.model.lift_u(v2)
-        jac = rowwise_jacobian(lambda zz: self._mixed(zz, v2, pu) @ self.model.Kxu.T, z2,
-                               create_graph=True)
+        jac = rowwise_jacobian(
+            lambda zz: self._mixed(zz, v2, pu) @ self.model.Kxu.T, z2, create_graph=True
+        )
         return jac.reshape(*shape, *jac.shape[-2:])
 
     def _initial_guess(self, v: torch.Tensor) -> torch.Tensor:
@@ -246,11 +255,13 @@ class SteadyStateMap:
                 idx = (~done).nonzero().squeeze(-1)
                 zi, vi = z[idx], v[idx]
                 try:
-                    step = torch.linalg.solve(self._residual_jacobian(zi, vi),
-                                              res[idx].unsqueeze(-1)).squeeze(-1)
+                    step = torch.linalg.solve(
+                        self._residual_jacobian(zi, vi), res[idx].unsqueeze(-1)
+                    ).squeeze(-1)
                 except RuntimeError:  # singular Jacobian somewhere: gradient-like fallback
-                    step = torch.linalg.lstsq(self._residual_jacobian(zi, vi),
-                                              res[idx].unsqueeze(-1)).solution.squeeze(-1)
+                    step = torch.linalg.lstsq(
+                        self._residual_jacobian(zi, vi), res[idx].unsqueeze(-1)
+                    ).solution.squeeze(-1)
                 t = torch.ones(len(idx), 1, dtype=z.dtype)
                 for _ in range(30):  # backtracking on the residual's max norm
                     trial = zi - t * step
@@ -266,8 +277,7 @@ class SteadyStateMap:
                 stuck = ~better
                 done[idx] = (norm[idx] <= self.newton_tol * (1 + z[idx].abs().amax(-1))) | stuck
             ok = norm <= self.newton_tol * (1 + z.abs().amax(-1))
-        facts = {"newton_iterations": it, "max_residual": float(norm.max()),
-                 "converged": ok}
+        facts = {"newton_iterations": it, "max_residual": float(norm.max()), "converged": ok}
         return torch.where(ok[:, None], z, torch.full_like(z, float("nan"))), facts
 
     def _implicit_lifted(self, u: torch.Tensor) -> torch.Tensor:
@@ -281,7 +291,8 @@ class SteadyStateMap:
                 f"implicit steady state ({m.mixed}) did not converge at "
                 f"u={np.round(u.detach().numpy(), 6).tolist()}: residual "
                 f"{facts['max_residual']:.3g} > tol {self.newton_tol:g} after "
-                f"{facts['newton_iterations']} Newton steps (model.mixed={m.mixed})")
+                f"{facts['newton_iterations']} Newton steps (model.mixed={m.mixed})"
+            )
         ok = facts["converged"]
         zs = torch.where(ok[:, None], z_star, torch.zeros_like(z_star))
         # one Newton step from the detached root: its derivative in u is -J^{-1} dF/du
@@ -289,9 +300,11 @@ class SteadyStateMap:
         J = self._residual_jacobian(zs, v.detach()).detach()
         well_posed = torch.linalg.svdvals(J).amin(-1) > 1e-12
         if single and not bool(well_posed.all()):
-            raise NotConverged(f"implicit steady state ({m.mixed}) is not well posed at u="
-                               f"{np.round(u.detach().numpy(), 6).tolist()}: dF/dz is singular "
-                               "at the root (implicit function theorem does not apply)")
+            raise NotConverged(
+                f"implicit steady state ({m.mixed}) is not well posed at u="
+                f"{np.round(u.detach().numpy(), 6).tolist()}: dF/dz is singular "
+                "at the root (implicit function theorem does not apply)"
+            )
         ok = ok & well_posed
         J = torch.where(ok[:, None, None], J, torch.eye(m.n_states, dtype=J.dtype))
         z = zs - torch.linalg.solve(J, self._residual(zs, v).unsqueeze(-1)).squeeze(-1)
@@ -310,9 +323,11 @@ class SteadyStateMap:
         singular = info != 0
         if bool(singular.any()):
             if u.ndim == 1:
-                raise NoEquilibrium(f"I - A(u) is singular at u="
-                                    f"{np.round(u.detach().numpy(), 6).tolist()}: no unique "
-                                    f"equilibrium (model.mixed={m.mixed})")
+                raise NoEquilibrium(
+                    f"I - A(u) is singular at u="
+                    f"{np.round(u.detach().numpy(), 6).tolist()}: no unique "
+                    f"equilibrium (model.mixed={m.mixed})"
+                )
             psi = torch.where(singular[..., None, None], torch.nan, psi)
         return psi.squeeze(-1)
 
@@ -338,19 +353,25 @@ class SteadyStateMap:
         v = self._scaled_input(torch.as_tensor(u, dtype=torch.float64)).reshape(1, -1)
         z, facts = self.solve_state(v)
         if not bool(facts["converged"].all()):
-            return {"newton_iterations": facts["newton_iterations"],
-                    "newton_residual": facts["max_residual"], "newton_converged": 0.0}
+            return {
+                "newton_iterations": facts["newton_iterations"],
+                "newton_residual": facts["max_residual"],
+                "newton_converged": 0.0,
+            }
         with torch.no_grad():
             J = self._residual_jacobian(z, v)[0]
         G = torch.eye(len(J), dtype=J.dtype) - J
-        return {"newton_iterations": float(facts["newton_iterations"]),
-                "newton_residual": facts["max_residual"], "newton_converged": 1.0,
-                "implicit_dG_dz_norm": float(torch.linalg.matrix_norm(G, ord=2)),
-                "implicit_jacobian_min_singular_value":
-                    float(torch.linalg.svdvals(J).min())}
+        return {
+            "newton_iterations": float(facts["newton_iterations"]),
+            "newton_residual": facts["max_residual"],
+            "newton_converged": 1.0,
+            "implicit_dG_dz_norm": float(torch.linalg.matrix_norm(G, ord=2)),
+            "implicit_jacobian_min_singular_value": float(torch.linalg.svdvals(J).min()),
+        }
 
-    def solution_report(self, u: np.ndarray | torch.Tensor,
-                        margin: float | None = None) -> dict[str, float]:
+    def solution_report(
+        self, u: np.ndarray | torch.Tensor, margin: float | None = None
+    ) -> dict[str, float]:
         """Facts to log for a solution u*: re-lift gap, rho(A(u*)), the stability
         constraint's slack (mixed forms, when ``margin`` is set) and `implicit_facts`."""
         u = torch.as_tensor(np.asarray(u, float))

@@ -52,20 +52,31 @@ class SweepTracking(Callback):
         swept = T.swept_keys(overrides)
         job_cfg = OmegaConf.masked_copy(config, [k for k in config if k != "hydra"])
         self._client = MlflowClient(uri)
-        name = t.run_name or " ".join(["sweep", *(o for o in overrides
-                                                  if o.split("=")[0] in swept)])
+        name = t.run_name or " ".join(
+            ["sweep", *(o for o in overrides if o.split("=")[0] in swept)]
+        )
         self._parent = start_parent(
-            self._client, exp_id, "sweep", name, T.override_values(overrides), swept,
-            OmegaConf.to_yaml(job_cfg), tags={
-                T.METRIC: self.metric, T.DIRECTION: self.direction,
+            self._client,
+            exp_id,
+            "sweep",
+            name,
+            T.override_values(overrides),
+            swept,
+            OmegaConf.to_yaml(job_cfg),
+            tags={
+                T.METRIC: self.metric,
+                T.DIRECTION: self.direction,
                 "hydra.launcher": str(config.hydra.launcher._target_).rsplit(".", 1)[-1],
-                "hydra.sweep_dir": str(Path(config.hydra.sweep.dir).resolve())})
+                "hydra.sweep_dir": str(Path(config.hydra.sweep.dir).resolve()),
+            },
+        )
         env = {PARENT_ENV: self._parent, T.SWEPT_ENV: ",".join(swept)}
         if t.tracking_uri is None:  # jobs must find this store even from another cwd
             env["MLFLOW_TRACKING_URI"] = uri
         with read_write(config.hydra), open_dict(config.hydra):
             config.hydra.overrides.hydra.extend(
-                [f"++hydra.job.env_set.{k}='{v}'" for k, v in env.items()])
+                [f"++hydra.job.env_set.{k}='{v}'" for k, v in env.items()]
+            )
         _open.append(self)
         log.info("sweep parent run %s in %s", self._parent, uri)
 
@@ -76,8 +87,9 @@ class SweepTracking(Callback):
         """At exit when the sweep stopped early (a job raised, Ctrl-C): report what is there."""
         if self._parent is None or self._client is None:
             return
-        statuses = {r.info.status for r in children(self._client, self._client.get_run(
-            self._parent))}
+        statuses = {
+            r.info.status for r in children(self._client, self._client.get_run(self._parent))
+        }
         self._client.set_tag(self._parent, "error", "the sweep stopped before all jobs ended")
         self._finish("KILLED" if "KILLED" in statuses else "FAILED")
 
@@ -91,7 +103,11 @@ class SweepTracking(Callback):
             with tempfile.TemporaryDirectory(prefix="ssprog-report-") as tmp:
                 report = report_parent(self._client, parent, Path(tmp))
             if report.best is not None:
-                log.info("sweep best child %s: %s = %.6g", report.best["run_name"],
-                         report.metric, report.best[report.metric])
+                log.info(
+                    "sweep best child %s: %s = %.6g",
+                    report.best["run_name"],
+                    report.metric,
+                    report.best[report.metric],
+                )
         finally:
             self._client.set_terminated(parent, status)

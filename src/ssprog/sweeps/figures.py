@@ -26,8 +26,15 @@ def metrics_vs_param_figure(table: pd.DataFrame, key: str, metrics: list[str]) -
         ax.plot(pos[ok], y[ok], "o", alpha=0.6, ms=5)
         if ok.any():
             mean = y[ok].groupby(pos[ok]).mean().sort_index()
-            ax.plot(mean.index, mean.values, "-" if numeric else "_", color="C3", lw=1.5,
-                    ms=20, label="mean")
+            ax.plot(
+                mean.index,
+                mean.values,
+                "-" if numeric else "_",
+                color="C3",
+                lw=1.5,
+                ms=20,
+                label="mean",
+            )
             ax.legend(fontsize=7)
         if not numeric:
             ax.set_xticks(range(len(cats)), cats, rotation=30 if len(cats) > 4 else 0)
@@ -36,7 +43,8 @@ def metrics_vs_param_figure(table: pd.DataFrame, key: str, metrics: list[str]) -
         ax.set_xlabel(key)
         ax.set_ylabel(metric)
         ax.grid(alpha=0.3)
-    fig.suptitle(f"{', '.join(metrics)} vs {key} ({int(table[metrics[0]].notna().sum())} runs)",
-                 fontsize=9)
+    fig.suptitle(
+        f"{', '.join(metrics)} vs {key} ({int(table[metrics[0]].notna().sum())} runs)", fontsize=9
+    )
     fig.tight_layout()
     return fig

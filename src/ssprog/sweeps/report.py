@@ -20,8 +20,14 @@ from ssprog.sweeps.parent import children
 DEFAULT_METRIC = "test_multistep_rel_err"
 #: plotted against every swept parameter: test error, regret, training time
 MAIN_METRICS = ("test_multistep_rel_err", "regret", "time_fit_s")
-TABLE_METRICS = ("test_multistep_rel_err", "val_final_multistep_rel_err",
-                 "best_val_multistep_rel_err", "regret", "time_fit_s", "time_total_s")
+TABLE_METRICS = (
+    "test_multistep_rel_err",
+    "val_final_multistep_rel_err",
+    "best_val_multistep_rel_err",
+    "regret",
+    "time_fit_s",
+    "time_total_s",
+)
 
 
 @dataclass
@@ -44,11 +50,16 @@ def children_table(runs: list[Run], swept: list[str]) -> pd.DataFrame:
     for r in runs:
         tags, overrides = r.data.tags, json.loads(r.data.tags.get(T.OVERRIDES, "[]"))
         values = T.override_values(overrides)
-        row = {"run_id": r.info.run_id, "run_name": r.info.run_name, "status": r.info.status,
-               "job": tags.get(T.JOB_NUM, tags.get(T.TRIAL, "")),
-               **{k: values.get(k, r.data.params.get(k)) for k in swept},
-               **{m: r.data.metrics.get(m, math.nan) for m in TABLE_METRICS},
-               "overrides": " ".join(overrides), "error": tags.get("error", "")[:200]}
+        row = {
+            "run_id": r.info.run_id,
+            "run_name": r.info.run_name,
+            "status": r.info.status,
+            "job": tags.get(T.JOB_NUM, tags.get(T.TRIAL, "")),
+            **{k: values.get(k, r.data.params.get(k)) for k in swept},
+            **{m: r.data.metrics.get(m, math.nan) for m in TABLE_METRICS},
+            "overrides": " ".join(overrides),
+            "error": tags.get("error", "")[:200],
+        }
         rows.append(row)
     cols = ["run_id", "run_name", "status", "job", *swept, *TABLE_METRICS, "overrides", "error"]
     table = pd.DataFrame(rows, columns=cols)
@@ -78,21 +89,34 @@ def _finite(v) -> bool:
         return False
 
 
-def build_report(title: str, runs: list[Run], swept: list[str], metric: str = DEFAULT_METRIC,
-                 direction: str = "minimize", header: str = "") -> SweepReport:
+def build_report(
+    title: str,
+    runs: list[Run],
+    swept: list[str],
+    metric: str = DEFAULT_METRIC,
+    direction: str = "minimize",
+    header: str = "",
+) -> SweepReport:
     """Table, best child and markdown for ``runs``."""
     table = children_table(runs, swept)
     if metric not in table:
         table[metric] = [r.data.metrics.get(metric, math.nan) for r in runs]
     best = best_row(table, metric, direction)
     counts = ", ".join(f"{n} {s}" for s, n in table["status"].value_counts().items())
-    lines = [f"# {title}", "", header, f"{len(table)} runs: {counts or 'none'}  ",
-             f"swept: {', '.join(swept) or '(nothing)'}  "]
+    lines = [
+        f"# {title}",
+        "",
+        header,
+        f"{len(table)} runs: {counts or 'none'}  ",
+        f"swept: {', '.join(swept) or '(nothing)'}  ",
+    ]
     if best is not None:
         point = " ".join(f"{k}={best[k]}" for k in swept)
-        lines.append(f"best ({'min' if direction == 'minimize' else 'max'} {metric}): "
-                     f"`{best['run_name']}` (`{best['run_id']}`) = {best[metric]:.6g}"
-                     f"{' at ' + point if point else ''}")
+        lines.append(
+            f"best ({'min' if direction == 'minimize' else 'max'} {metric}): "
+            f"`{best['run_name']}` (`{best['run_id']}`) = {best[metric]:.6g}"
+            f"{' at ' + point if point else ''}"
+        )
     else:
         lines.append(f"best: none (no FINISHED run with a finite {metric})")
     shown = table.drop(columns=["overrides"]) if swept else table
@@ -106,8 +130,9 @@ def write_report(report: SweepReport, out_dir: Path) -> list[Path]:
     files = [out_dir / "children.csv", out_dir / "children.md"]
     report.table.to_csv(files[0], index=False)
     files[1].write_text(report.markdown)
-    metrics = [m for m in dict.fromkeys([report.metric, *MAIN_METRICS])
-               if report.table[m].notna().any()]
+    metrics = [
+        m for m in dict.fromkeys([report.metric, *MAIN_METRICS]) if report.table[m].notna().any()
+    ]
     for key in report.swept:
         if not metrics:
             break
@@ -128,21 +153,31 @@ def log_report(client: MlflowClient, parent_id: str, report: SweepReport) -> Non
         client.log_artifact(parent_id, str(f), "figures" if f.suffix == ".png" else "report")
     client.log_table(parent_id, report.table.fillna("").astype(str), "report/children.json")
     counts = report.table["status"].value_counts()
-    metrics = {"n_children": len(report.table), "n_finished": int(counts.get("FINISHED", 0)),
-               "n_failed": int(counts.get("FAILED", 0))}
+    metrics = {
+        "n_children": len(report.table),
+        "n_finished": int(counts.get("FINISHED", 0)),
+        "n_failed": int(counts.get("FAILED", 0)),
+    }
     tags = {"mlflow.note.content": report.markdown[:60000]}
     if report.best is not None:
         tags.update(best_run_id=report.best["run_id"], best_run_name=report.best["run_name"])
-        metrics.update({f"best_{m}": float(report.best[m]) for m in TABLE_METRICS
-                        if _finite(report.best[m])})
+        metrics.update(
+            {f"best_{m}": float(report.best[m]) for m in TABLE_METRICS if _finite(report.best[m])}
+        )
     for k, v in metrics.items():
         client.log_metric(parent_id, k, v)
     for k, v in tags.items():
         client.set_tag(parent_id, k, v)
 
 
-def report_parent(client: MlflowClient, parent_id: str, out_dir: Path, metric: str | None = None,
-                  direction: str | None = None, log: bool = True) -> SweepReport:
+def report_parent(
+    client: MlflowClient,
+    parent_id: str,
+    out_dir: Path,
+    metric: str | None = None,
+    direction: str | None = None,
+    log: bool = True,
+) -> SweepReport:
     """Rebuild the report of a sweep/search parent run from the store; optionally log it."""
     parent = client.get_run(parent_id)
     ptags = parent.data.tags
@@ -151,9 +186,14 @@ def report_parent(client: MlflowClient, parent_id: str, out_dir: Path, metric: s
     swept = json.loads(ptags.get(T.SWEPT, "[]"))
     runs = children(client, parent)
     exp = client.get_experiment(parent.info.experiment_id)
-    report = build_report(f"{ptags.get(T.KIND, 'sweep')} report: {parent.info.run_name}", runs,
-                          swept, metric, direction,
-                          header=f"parent run `{parent_id}` in experiment `{exp.name}`  ")
+    report = build_report(
+        f"{ptags.get(T.KIND, 'sweep')} report: {parent.info.run_name}",
+        runs,
+        swept,
+        metric,
+        direction,
+        header=f"parent run `{parent_id}` in experiment `{exp.name}`  ",
+    )
     write_report(report, out_dir)
     if log:
         log_report(client, parent_id, report)

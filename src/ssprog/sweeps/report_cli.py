@@ -30,24 +30,36 @@ NOT_COMPARED = ("tracking.", "resume", "search")
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="ssprog-report", description=__doc__.splitlines()[0])
-    p.add_argument("target", metavar="EXPERIMENT_OR_RUN",
-                   help="a sweep/search parent run id, or an experiment name or id")
-    p.add_argument("--tracking-uri", default=None,
-                   help="MLflow store (default: $MLFLOW_TRACKING_URI, else ./mlflow.db)")
-    p.add_argument("--metric", default=None,
-                   help="metric ranking the runs (default: the parent's, else "
-                        f"{DEFAULT_METRIC})")
+    p.add_argument(
+        "target",
+        metavar="EXPERIMENT_OR_RUN",
+        help="a sweep/search parent run id, or an experiment name or id",
+    )
+    p.add_argument(
+        "--tracking-uri",
+        default=None,
+        help="MLflow store (default: $MLFLOW_TRACKING_URI, else ./mlflow.db)",
+    )
+    p.add_argument(
+        "--metric",
+        default=None,
+        help=f"metric ranking the runs (default: the parent's, else {DEFAULT_METRIC})",
+    )
     p.add_argument("--direction", choices=("minimize", "maximize"), default=None)
-    p.add_argument("--out", type=Path, default=None,
-                   help="output folder (default: ./ssprog-report-<id>)")
+    p.add_argument(
+        "--out", type=Path, default=None, help="output folder (default: ./ssprog-report-<id>)"
+    )
     p.add_argument("--no-log", action="store_true", help="do not log the report to the parent")
     return p
 
 
 def _varying_params(runs) -> list[str]:
     keys = sorted({k for r in runs for k in r.data.params})
-    return [k for k in keys if not k.startswith(NOT_COMPARED)
-            and len({r.data.params.get(k) for r in runs}) > 1]
+    return [
+        k
+        for k in keys
+        if not k.startswith(NOT_COMPARED) and len({r.data.params.get(k) for r in runs}) > 1
+    ]
 
 
 def _experiment(client: MlflowClient, target: str):
@@ -60,8 +72,14 @@ def _experiment(client: MlflowClient, target: str):
     return exp
 
 
-def run_report(target: str, uri: str, metric: str | None = None, direction: str | None = None,
-               out: Path | None = None, log: bool = True) -> SweepReport:
+def run_report(
+    target: str,
+    uri: str,
+    metric: str | None = None,
+    direction: str | None = None,
+    out: Path | None = None,
+    log: bool = True,
+) -> SweepReport:
     """Resolve ``target`` in the store at ``uri`` and build (and write) its report."""
     client = MlflowClient(uri)
     try:
@@ -71,24 +89,38 @@ def run_report(target: str, uri: str, metric: str | None = None, direction: str 
     if run is not None:
         if T.KIND not in run.data.tags:
             raise LookupError(f"run {target} is not a sweep or search parent run")
-        return report_parent(client, target, out or Path(f"ssprog-report-{target[:8]}"),
-                             metric, direction, log)
+        return report_parent(
+            client, target, out or Path(f"ssprog-report-{target[:8]}"), metric, direction, log
+        )
     exp = _experiment(client, target)
     if exp is None:
         raise LookupError(f"no run or experiment {target!r} in {uri}")
     parent = latest_parent(client, exp.experiment_id)
     if parent is not None:
-        print(f"ssprog-report: latest parent run of experiment {exp.name!r}: "
-              f"{parent.info.run_id} ({parent.info.run_name})", file=sys.stderr)
-        return report_parent(client, parent.info.run_id,
-                             out or Path(f"ssprog-report-{parent.info.run_id[:8]}"),
-                             metric, direction, log)
+        print(
+            f"ssprog-report: latest parent run of experiment {exp.name!r}: "
+            f"{parent.info.run_id} ({parent.info.run_name})",
+            file=sys.stderr,
+        )
+        return report_parent(
+            client,
+            parent.info.run_id,
+            out or Path(f"ssprog-report-{parent.info.run_id[:8]}"),
+            metric,
+            direction,
+            log,
+        )
     runs = top_level_runs(client, exp.experiment_id)
     swept = _varying_params(runs)
-    report = build_report(f"experiment report: {exp.name}", runs, swept,
-                          metric or DEFAULT_METRIC, direction or "minimize",
-                          header=f"all {len(runs)} runs of experiment `{exp.name}`; swept = "
-                                 f"params that differ: {json.dumps(swept)}  ")
+    report = build_report(
+        f"experiment report: {exp.name}",
+        runs,
+        swept,
+        metric or DEFAULT_METRIC,
+        direction or "minimize",
+        header=f"all {len(runs)} runs of experiment `{exp.name}`; swept = "
+        f"params that differ: {json.dumps(swept)}  ",
+    )
     write_report(report, out or Path(f"ssprog-report-{exp.name}"))
     return report
 
@@ -97,12 +129,13 @@ def main(argv: list[str] | None = None) -> None:
     """Console entry point."""
     args = _parser().parse_args(argv)
     uri = resolve_tracking_uri(args.tracking_uri)
-    if uri.startswith("sqlite:///") and not Path(uri[len("sqlite:///"):]).is_file():
+    if uri.startswith("sqlite:///") and not Path(uri[len("sqlite:///") :]).is_file():
         print(f"ssprog-report: error: --tracking-uri: no MLflow store at {uri}", file=sys.stderr)
         raise SystemExit(2)
     try:
-        report = run_report(args.target, uri, args.metric, args.direction, args.out,
-                            not args.no_log)
+        report = run_report(
+            args.target, uri, args.metric, args.direction, args.out, not args.no_log
+        )
     except LookupError as err:
         print(f"ssprog-report: error: {err}", file=sys.stderr)
         raise SystemExit(2) from None

@@ -63,8 +63,9 @@ class StopOnSignal:
 
     def __enter__(self) -> StopOnSignal:
         if threading.current_thread() is threading.main_thread():
-            self._old = {s: signal.signal(s, self._handler) for s in (signal.SIGINT,
-                                                                       signal.SIGTERM)}
+            self._old = {
+                s: signal.signal(s, self._handler) for s in (signal.SIGINT, signal.SIGTERM)
+            }
         return self
 
     def __exit__(self, *exc: Any) -> None:
@@ -91,8 +92,9 @@ def suggest(trial: optuna.Trial, space: DictConfig) -> dict[str, Any]:
         if p.type == "float":
             values[key] = trial.suggest_float(key, p.low, p.high, log=p.log, step=p.step)
         elif p.type == "int":
-            values[key] = trial.suggest_int(key, int(p.low), int(p.high), log=p.log,
-                                            step=int(p.step or 1))
+            values[key] = trial.suggest_int(
+                key, int(p.low), int(p.high), log=p.log, step=int(p.step or 1)
+            )
         else:
             raise ConfigError(f"{where}.type: unknown {p.type!r} (float, int, categorical)")
     return values
@@ -106,13 +108,22 @@ def _storage(url: str | None) -> RDBStorage:
     url = url or f"sqlite:///{Path.cwd() / 'optuna.db'}"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-        return RDBStorage(url, heartbeat_interval=30, grace_period=120,
-                          heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback(
-                              max_retry=1))
+        return RDBStorage(
+            url,
+            heartbeat_interval=30,
+            grace_period=120,
+            heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback(max_retry=1),
+        )
 
 
-def _parent(client: MlflowClient, exp_id: str, study: optuna.Study, search: DictConfig,
-            job_overrides: list[str], base: DictConfig) -> str:
+def _parent(
+    client: MlflowClient,
+    exp_id: str,
+    study: optuna.Study,
+    search: DictConfig,
+    job_overrides: list[str],
+    base: DictConfig,
+) -> str:
     """The study's parent run: the one recorded in the study (resume) or a new one."""
     known = study.user_attrs.get("mlflow_parent_run_id")
     if known:
@@ -121,16 +132,31 @@ def _parent(client: MlflowClient, exp_id: str, study: optuna.Study, search: Dict
             reopen(client, known)
             return known
         except MlflowException:
-            log.warning("parent run %s of study %s is not in this store; starting a new one",
-                        known, study.study_name)
+            log.warning(
+                "parent run %s of study %s is not in this store; starting a new one",
+                known,
+                study.study_name,
+            )
     space = {k: json.dumps(OmegaConf.to_container(v)) for k, v in search.space.items()}
     fixed = T.override_values(job_overrides)
     run_id = start_parent(
-        client, exp_id, "search", f"search {study.study_name}", {**fixed, **space},
-        list(search.space), OmegaConf.to_yaml(OmegaConf.create(
-            {"search": OmegaConf.to_container(search), "job": OmegaConf.to_container(base)})),
-        tags={T.METRIC: search.metric, T.DIRECTION: search.direction,
-              "optuna.study": study.study_name})
+        client,
+        exp_id,
+        "search",
+        f"search {study.study_name}",
+        {**fixed, **space},
+        list(search.space),
+        OmegaConf.to_yaml(
+            OmegaConf.create(
+                {"search": OmegaConf.to_container(search), "job": OmegaConf.to_container(base)}
+            )
+        ),
+        tags={
+            T.METRIC: search.metric,
+            T.DIRECTION: search.direction,
+            "optuna.study": study.study_name,
+        },
+    )
     study.set_user_attr("mlflow_parent_run_id", run_id)
     return run_id
 
@@ -139,16 +165,24 @@ def _requeue_interrupted(study: optuna.Study) -> None:
     """Run trials cut short by Ctrl-C / SIGTERM (failed trials whose job did not fail by itself)
     again, once each, with the same parameters."""
     done = set(study.user_attrs.get("requeued", []))
-    again = [t for t in study.get_trials(deepcopy=False, states=(TrialState.FAIL,))
-             if not t.user_attrs.get("job_failed") and t.number not in done]
+    again = [
+        t
+        for t in study.get_trials(deepcopy=False, states=(TrialState.FAIL,))
+        if not t.user_attrs.get("job_failed") and t.number not in done
+    ]
     for t in again:
         study.enqueue_trial(t.params, user_attrs={"retry_of": t.number})
     if again:
         study.set_user_attr("requeued", sorted(done | {t.number for t in again}))
 
 
-def _objective(search: DictConfig, job_overrides: list[str], compose: Compose, parent: str,
-               client: MlflowClient) -> Callable[[optuna.Trial], float]:
+def _objective(
+    search: DictConfig,
+    job_overrides: list[str],
+    compose: Compose,
+    parent: str,
+    client: MlflowClient,
+) -> Callable[[optuna.Trial], float]:
     from optuna_integration import PyTorchLightningPruningCallback
 
     from ssprog.pipeline import run_job
@@ -156,12 +190,23 @@ def _objective(search: DictConfig, job_overrides: list[str], compose: Compose, p
     def objective(trial: optuna.Trial) -> float:
         sampled = [_override(k, v) for k, v in suggest(trial, search.space).items()]
         overrides = [*job_overrides, *search.overrides, *sampled]
-        cfg = compose([*overrides, f"tracking.parent_run_id={parent}",
-                       f"tracking.run_name=trial-{trial.number}"])
-        callbacks = ([PyTorchLightningPruningCallback(trial, monitor=search.prune_on)]
-                     if search.prune_on else [])
-        tags = {T.OVERRIDES: json.dumps(sampled), T.TRIAL: str(trial.number),
-                "optuna.study": trial.study.study_name}
+        cfg = compose(
+            [
+                *overrides,
+                f"tracking.parent_run_id={parent}",
+                f"tracking.run_name=trial-{trial.number}",
+            ]
+        )
+        callbacks = (
+            [PyTorchLightningPruningCallback(trial, monitor=search.prune_on)]
+            if search.prune_on
+            else []
+        )
+        tags = {
+            T.OVERRIDES: json.dumps(sampled),
+            T.TRIAL: str(trial.number),
+            "optuna.study": trial.study.study_name,
+        }
         try:
             run_job(cfg, tags=tags, callbacks=callbacks)
         except optuna.TrialPruned:
@@ -185,8 +230,10 @@ def _objective(search: DictConfig, job_overrides: list[str], compose: Compose, p
         value = run.data.metrics.get(search.metric)
         if value is None or not math.isfinite(value):
             trial.set_user_attr("job_failed", f"metric {search.metric!r} not logged")
-            raise TrialFailed(f"trial {trial.number}: metric {search.metric!r} not logged "
-                              f"(or not finite) in run {run.info.run_id}")
+            raise TrialFailed(
+                f"trial {trial.number}: metric {search.metric!r} not logged "
+                f"(or not finite) in run {run.info.run_id}"
+            )
         return float(value)
 
     return objective
@@ -205,32 +252,48 @@ def _mark_last_run(client: MlflowClient, trial: optuna.Trial, state: str) -> Non
 def run_search(search: DictConfig, job_overrides: list[str], compose: Compose) -> optuna.Study:
     """Create or resume the study and run it until ``search.n_trials`` trials are done."""
     if search.direction not in ("minimize", "maximize"):
-        raise ConfigError(f"search.direction: must be minimize or maximize, got "
-                          f"{search.direction!r}")
+        raise ConfigError(
+            f"search.direction: must be minimize or maximize, got {search.direction!r}"
+        )
     base = compose([*job_overrides, *search.overrides])
     validate(base)
     uri = resolve_tracking_uri(base.tracking.tracking_uri)
-    exp_id = ensure_experiment(uri, base.tracking.experiment_name,
-                               base.tracking.artifact_location)
+    exp_id = ensure_experiment(uri, base.tracking.experiment_name, base.tracking.artifact_location)
     client = MlflowClient(uri)
     storage = _storage(search.storage)
     sampler = OmegaConf.to_container(search.sampler)
     if "seed" in sampler:  # a resumed study must not repeat the first run's random draws
         sampler["seed"] += _n_trials(storage, search.study_name)
-    study = optuna.create_study(study_name=search.study_name, storage=storage,
-                                sampler=instantiate(sampler), pruner=instantiate(search.pruner),
-                                direction=search.direction, load_if_exists=True)
+    study = optuna.create_study(
+        study_name=search.study_name,
+        storage=storage,
+        sampler=instantiate(sampler),
+        pruner=instantiate(search.pruner),
+        direction=search.direction,
+        load_if_exists=True,
+    )
     parent = _parent(client, exp_id, study, search, job_overrides, base)
     _requeue_interrupted(study)
     done = len(study.get_trials(deepcopy=False, states=DONE))
-    log.info("study %s: %d of %d trials done; parent run %s in %s", study.study_name, done,
-             search.n_trials, parent, uri)
+    log.info(
+        "study %s: %d of %d trials done; parent run %s in %s",
+        study.study_name,
+        done,
+        search.n_trials,
+        parent,
+        uri,
+    )
     status = "FAILED"
     try:
         with StopOnSignal() as stop:
-            study.optimize(_objective(search, job_overrides, compose, parent, client),
-                           n_trials=max(search.n_trials - done, 0), timeout=search.timeout_s,
-                           catch=(TrialFailed,), callbacks=[stop], gc_after_trial=True)
+            study.optimize(
+                _objective(search, job_overrides, compose, parent, client),
+                n_trials=max(search.n_trials - done, 0),
+                timeout=search.timeout_s,
+                catch=(TrialFailed,),
+                callbacks=[stop],
+                gc_after_trial=True,
+            )
         status = "FINISHED"
     except KeyboardInterrupt:
         status = "KILLED"
@@ -242,8 +305,9 @@ def run_search(search: DictConfig, job_overrides: list[str], compose: Compose) -
 
 def _n_trials(storage: RDBStorage, study_name: str) -> int:
     try:
-        return len(storage.get_all_trials(storage.get_study_id_from_name(study_name),
-                                          deepcopy=False))
+        return len(
+            storage.get_all_trials(storage.get_study_id_from_name(study_name), deepcopy=False)
+        )
     except KeyError:  # a new study
         return 0
 
@@ -253,8 +317,10 @@ def _finish(client: MlflowClient, parent: str, study: optuna.Study, status: str)
     try:
         with tempfile.TemporaryDirectory(prefix="ssprog-report-") as tmp:
             report_parent(client, parent, Path(tmp))
-        counts = {s.name.lower(): len(study.get_trials(deepcopy=False, states=(s,)))
-                  for s in (TrialState.COMPLETE, TrialState.PRUNED, TrialState.FAIL)}
+        counts = {
+            s.name.lower(): len(study.get_trials(deepcopy=False, states=(s,)))
+            for s in (TrialState.COMPLETE, TrialState.PRUNED, TrialState.FAIL)
+        }
         for k, v in counts.items():
             client.log_metric(parent, f"n_trials_{k}", v)
         if counts["complete"]:
@@ -275,19 +341,25 @@ def _app(cfg: DictConfig) -> None:
     logging.getLogger("lightning.pytorch").propagate = False  # it has its own handler
     warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
     if cfg.search is None:
-        print("ssprog-search: error: search: choose a search space, e.g. "
-              "search=deepdmd_small (conf/search/*.yaml)", file=sys.stderr)
+        print(
+            "ssprog-search: error: search: choose a search space, e.g. "
+            "search=deepdmd_small (conf/search/*.yaml)",
+            file=sys.stderr,
+        )
         raise SystemExit(2)
     overrides = [o for o in HydraConfig.get().overrides.task if not _is_search_override(o)]
     try:
-        study = run_search(cfg.search, overrides,
-                           lambda ov: hydra.compose(config_name="config", overrides=ov))
+        study = run_search(
+            cfg.search, overrides, lambda ov: hydra.compose(config_name="config", overrides=ov)
+        )
     except (ConfigError, ConnectionError) as err:
         print(f"ssprog-search: error: {err}", file=sys.stderr)
         raise SystemExit(2) from None
     best = study.best_trial
-    print(f"best trial {best.number}: {cfg.search.metric} = {best.value:.6g} {best.params} "
-          f"(MLflow run {best.user_attrs.get('mlflow_run_id')})")
+    print(
+        f"best trial {best.number}: {cfg.search.metric} = {best.value:.6g} {best.params} "
+        f"(MLflow run {best.user_attrs.get('mlflow_run_id')})"
+    )
 
 
 def main() -> None:

@@ -36,16 +36,20 @@ def hydra_job_tags(cfg: DictConfig) -> dict[str, str]:
         swept = set(filter(None, os.environ.get(SWEPT_ENV, "").split(",")))
         values = override_values(overrides)
         if not cfg.tracking.get("run_name"):
-            tags["mlflow.runName"] = (" ".join(f"{k}={v}" for k, v in values.items()
-                                               if k in swept) or f"job {hc.job.num}")[:250]
+            tags["mlflow.runName"] = (
+                " ".join(f"{k}={v}" for k, v in values.items() if k in swept) or f"job {hc.job.num}"
+            )[:250]
     return tags
 
 
 def override_values(overrides: list[str]) -> dict[str, str]:
     """``["model.width=32,64", "+x=1"]`` -> ``{"model.width": "32,64", "x": "1"}`` (as typed)."""
     parsed = OverridesParser.create().parse_overrides(list(overrides))
-    return {o.key_or_group: o.input_line.split("=", 1)[1] for o in parsed
-            if not o.is_delete() and "=" in o.input_line}
+    return {
+        o.key_or_group: o.input_line.split("=", 1)[1]
+        for o in parsed
+        if not o.is_delete() and "=" in o.input_line
+    }
 
 
 def swept_keys(overrides: list[str]) -> list[str]:

@@ -41,8 +41,9 @@ def class_spectrum(system: System, x: np.ndarray, u: np.ndarray) -> np.ndarray:
     return np.linalg.eigvals(N.T @ jacobian(system, x, u) @ N)
 
 
-def solve_on_class(system: System, u: np.ndarray, x_start: np.ndarray,
-                   totals: np.ndarray | None) -> np.ndarray:
+def solve_on_class(
+    system: System, u: np.ndarray, x_start: np.ndarray, totals: np.ndarray | None
+) -> np.ndarray:
     """A root of f(., u) near ``x_start`` with C x = ``totals`` (Levenberg-Marquardt on
     [f(x, u); C x - totals], central-difference Jacobian); the caller checks it is physical."""
     C = system.conservation_laws()
@@ -55,8 +56,16 @@ def solve_on_class(system: System, u: np.ndarray, x_start: np.ndarray,
         J = jacobian(system, x, u)
         return J if C is None else np.vstack([J, C])
 
-    sol = least_squares(residual, np.asarray(x_start, float), jac=jac, method="lm",
-                        xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=100 * system.n_states)
+    sol = least_squares(
+        residual,
+        np.asarray(x_start, float),
+        jac=jac,
+        method="lm",
+        xtol=1e-15,
+        ftol=1e-15,
+        gtol=1e-15,
+        max_nfev=100 * system.n_states,
+    )
     return sol.x
 
 
@@ -70,8 +79,14 @@ class ClassEquilibria:
     residual: np.ndarray  # (B,) max |f(x, u)| / (1 + max |x_end|)
 
 
-def attracting_equilibria(system: System, u: np.ndarray, x0: np.ndarray, x_end: np.ndarray,
-                          tol: float, check_steps: int = 20) -> ClassEquilibria:
+def attracting_equilibria(
+    system: System,
+    u: np.ndarray,
+    x0: np.ndarray,
+    x_end: np.ndarray,
+    tol: float,
+    check_steps: int = 20,
+) -> ClassEquilibria:
     """Solve on the class of ``x0`` from the simulated states ``x_end`` (B, n) for inputs
     ``u`` (B, m) and accept the roots that are attracting and being approached.
 

@@ -25,8 +25,9 @@ class _SeenException(L.Callback):
 
     exception: BaseException | None = None
 
-    def on_exception(self, trainer: L.Trainer, pl_module: L.LightningModule,
-                     exception: BaseException) -> None:
+    def on_exception(
+        self, trainer: L.Trainer, pl_module: L.LightningModule, exception: BaseException
+    ) -> None:
         self.exception = exception
 
 
@@ -36,8 +37,9 @@ class CheckpointUpload(L.Callback):
     checkpoint to resume from. Lightning runs checkpoint callbacks after all others, so the
     file written at the end of epoch k is handed over at the start of epoch k + 1."""
 
-    def __init__(self, last: ModelCheckpoint, upload: Callable[[Path], None],
-                 every: int = 1) -> None:
+    def __init__(
+        self, last: ModelCheckpoint, upload: Callable[[Path], None], every: int = 1
+    ) -> None:
         self.last, self.upload, self.every = last, upload, max(int(every), 1)
 
     def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
@@ -46,8 +48,13 @@ class CheckpointUpload(L.Callback):
             self.upload(path)
 
 
-def _fit_reraising_interrupts(trainer: L.Trainer, seen: _SeenException, lit: L.LightningModule,
-                              datamodule: Any, resume_from: Path | None) -> None:
+def _fit_reraising_interrupts(
+    trainer: L.Trainer,
+    seen: _SeenException,
+    lit: L.LightningModule,
+    datamodule: Any,
+    resume_from: Path | None,
+) -> None:
     """``trainer.fit`` (checkpoints loaded weights-only), except that an interruption comes
     out as the `KeyboardInterrupt` it was: Lightning turns Ctrl-C (and the SIGTERM handler's
     KeyboardInterrupt) into ``sys.exit(1)``, a SIGTERM it caught itself into SIGTERMException,
@@ -67,12 +74,19 @@ def _fit_reraising_interrupts(trainer: L.Trainer, seen: _SeenException, lit: L.L
             signal.signal(signal.SIGINT, sigint)
 
 
-def fit_deepdmd(net: DeepKoopman, datamodule: TrajectoryDataModule, optimizer: Callable,
-                scheduler: Callable | None, trainer_cfg: Mapping[str, Any], ckpt_dir: Path,
-                logger: Any = None, resume_from: Path | None = None,
-                extra_callbacks: Sequence[L.Callback] = (),
-                upload_checkpoint: Callable[[Path], None] | None = None,
-                upload_every: int = 1) -> dict[str, Any]:
+def fit_deepdmd(
+    net: DeepKoopman,
+    datamodule: TrajectoryDataModule,
+    optimizer: Callable,
+    scheduler: Callable | None,
+    trainer_cfg: Mapping[str, Any],
+    ckpt_dir: Path,
+    logger: Any = None,
+    resume_from: Path | None = None,
+    extra_callbacks: Sequence[L.Callback] = (),
+    upload_checkpoint: Callable[[Path], None] | None = None,
+    upload_every: int = 1,
+) -> dict[str, Any]:
     """Train ``net`` in place; load the best-validation weights at the end.
     ``extra_callbacks`` (e.g. Optuna pruning) are added to the Trainer's;
     ``upload_checkpoint`` receives the last checkpoint every ``upload_every`` epochs
@@ -80,11 +94,17 @@ def fit_deepdmd(net: DeepKoopman, datamodule: TrajectoryDataModule, optimizer: C
 
     Returns facts about the fit: best score, epochs run, checkpoint paths, stop reason.
     """
-    lit = KoopmanLitModule(net, optimizer, datamodule.x_scaler, scheduler=scheduler,
-                           monitor=MONITOR,
-                           diverge_patience=int(trainer_cfg.get("diverge_patience") or 1))
-    ckpt = ModelCheckpoint(dirpath=ckpt_dir, filename="best", monitor=MONITOR, mode="min",
-                           save_top_k=1)
+    lit = KoopmanLitModule(
+        net,
+        optimizer,
+        datamodule.x_scaler,
+        scheduler=scheduler,
+        monitor=MONITOR,
+        diverge_patience=int(trainer_cfg.get("diverge_patience") or 1),
+    )
+    ckpt = ModelCheckpoint(
+        dirpath=ckpt_dir, filename="best", monitor=MONITOR, mode="min", save_top_k=1
+    )
     # every epoch (save_last=True would only copy best.ckpt when it improves): what a resume
     # continues from, so an interruption loses at most the epoch in progress
     last = ModelCheckpoint(dirpath=ckpt_dir, filename="last", monitor=None, save_top_k=1)
@@ -94,14 +114,28 @@ def fit_deepdmd(net: DeepKoopman, datamodule: TrajectoryDataModule, optimizer: C
         callbacks.append(CheckpointUpload(last, upload_checkpoint, upload_every))
     patience = trainer_cfg.get("early_stopping_patience")
     if patience:
-        callbacks.append(EarlyStopping(monitor=MONITOR, mode="min", patience=patience,
-                                       check_finite=False))
-    keys = ("max_epochs", "max_time", "accelerator", "devices", "gradient_clip_val",
-            "check_val_every_n_epoch", "log_every_n_steps", "enable_progress_bar",
-            "deterministic")
+        callbacks.append(
+            EarlyStopping(monitor=MONITOR, mode="min", patience=patience, check_finite=False)
+        )
+    keys = (
+        "max_epochs",
+        "max_time",
+        "accelerator",
+        "devices",
+        "gradient_clip_val",
+        "check_val_every_n_epoch",
+        "log_every_n_steps",
+        "enable_progress_bar",
+        "deterministic",
+    )
     kwargs = {k: trainer_cfg[k] for k in keys if trainer_cfg.get(k) is not None}
-    trainer = L.Trainer(logger=logger if logger is not None else False, callbacks=callbacks,
-                        enable_model_summary=False, num_sanity_val_steps=0, **kwargs)
+    trainer = L.Trainer(
+        logger=logger if logger is not None else False,
+        callbacks=callbacks,
+        enable_model_summary=False,
+        num_sanity_val_steps=0,
+        **kwargs,
+    )
     _fit_reraising_interrupts(trainer, seen, lit, datamodule, resume_from)
     best = ckpt.best_model_path
     if best and not Path(best).is_file():  # resumed: the path from the old run's directory
@@ -112,9 +146,14 @@ def fit_deepdmd(net: DeepKoopman, datamodule: TrajectoryDataModule, optimizer: C
     net.cpu()
     score = ckpt.best_model_score
     if score is not None and not torch.isfinite(score):  # validated, never finite
-        raise TrainingDiverged(f"no epoch of {trainer.current_epoch} had a finite validation "
-                               "multi-step error (predictions exploded in every one)")
-    return {"best_val_multistep_rel_err": float(score) if score is not None else float("nan"),
-            "epochs": trainer.current_epoch, "best_checkpoint": best,
-            "last_checkpoint": last.best_model_path,
-            "stopped_early": bool(patience) and trainer.current_epoch < trainer.max_epochs}
+        raise TrainingDiverged(
+            f"no epoch of {trainer.current_epoch} had a finite validation "
+            "multi-step error (predictions exploded in every one)"
+        )
+    return {
+        "best_val_multistep_rel_err": float(score) if score is not None else float("nan"),
+        "epochs": trainer.current_epoch,
+        "best_checkpoint": best,
+        "last_checkpoint": last.best_model_path,
+        "stopped_early": bool(patience) and trainer.current_epoch < trainer.max_epochs,
+    }

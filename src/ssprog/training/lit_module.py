@@ -18,9 +18,15 @@ class TrainingDiverged(RuntimeError):
 class KoopmanLitModule(L.LightningModule):
     """Trains ``net`` on scaled windows; validates by 99-step relative error in physical units."""
 
-    def __init__(self, net: DeepKoopman, optimizer: Callable, x_scaler: Standardizer,
-                 scheduler: Callable | None = None, monitor: str = "val_multistep_rel_err",
-                 diverge_patience: int = 1):
+    def __init__(
+        self,
+        net: DeepKoopman,
+        optimizer: Callable,
+        x_scaler: Standardizer,
+        scheduler: Callable | None = None,
+        monitor: str = "val_multistep_rel_err",
+        diverge_patience: int = 1,
+    ):
         super().__init__()
         self.net, self.optimizer_factory, self.scheduler_factory = net, optimizer, scheduler
         self.x_scaler, self.monitor = x_scaler, monitor
@@ -75,18 +81,23 @@ class KoopmanLitModule(L.LightningModule):
         if len(self._exploded) >= self.diverge_patience:
             first, last = self._exploded[0], self._exploded[-1]
             when = f"at epoch {last}" if first == last else f"in epochs {first}-{last}"
-            raise TrainingDiverged(f"non-finite validation multi-step error {when} "
-                                   "(predictions exploded; trainer.diverge_patience="
-                                   f"{self.diverge_patience})")
+            raise TrainingDiverged(
+                f"non-finite validation multi-step error {when} "
+                "(predictions exploded; trainer.diverge_patience="
+                f"{self.diverge_patience})"
+            )
 
     def test_step(self, batch, batch_idx: int) -> None:
-        self.log("test_multistep_rel_err_f32", self.multistep_error(*batch),
-                 batch_size=batch[0].shape[0])
+        self.log(
+            "test_multistep_rel_err_f32", self.multistep_error(*batch), batch_size=batch[0].shape[0]
+        )
 
     def configure_optimizers(self):
         opt = self.optimizer_factory(params=self.parameters())
         if self.scheduler_factory is None:
             return opt
         sched = self.scheduler_factory(optimizer=opt)
-        return {"optimizer": opt,
-                "lr_scheduler": {"scheduler": sched, "monitor": self.monitor, "interval": "epoch"}}
+        return {
+            "optimizer": opt,
+            "lr_scheduler": {"scheduler": sched, "monitor": self.monitor, "interval": "epoch"},
+        }
