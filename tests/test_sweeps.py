@@ -7,13 +7,14 @@ import os
 
 import mlflow
 import pandas as pd
+import pytest
 import torch
 import yaml
 from sweep_helpers import FAST, run_ssprog, runs_by_kind
 
-from ssprog.pipeline import reset_global_state
 from ssprog.sweeps.callback import finish_unended
 from ssprog.sweeps.report_cli import run_report
+from ssprog.tracking import reset_global_state
 
 
 def _artifacts(client, run_id, path=""):
@@ -37,6 +38,7 @@ def test_reset_global_state_leaves_nothing_from_the_previous_job(store):
     assert stale.info.status == "KILLED"
 
 
+@pytest.mark.slow
 def test_joblib_sweep_nests_children_reuses_workers_cleanly_and_reports(
     store, tmp_path, monkeypatch
 ):
@@ -100,6 +102,7 @@ def test_joblib_sweep_nests_children_reuses_workers_cleanly_and_reports(
     )
 
 
+@pytest.mark.slow
 def test_submitit_local_launcher_runs_each_job_as_its_own_process(store, tmp_path, monkeypatch):
     sweep = tmp_path / "sweep"
     code = run_ssprog(

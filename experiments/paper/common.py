@@ -19,18 +19,16 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from hydra import compose, initialize_config_dir  # noqa: E402
 from hydra.core.global_hydra import GlobalHydra  # noqa: E402
-from hydra.utils import instantiate  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 from omegaconf import DictConfig  # noqa: E402
 
-from ssprog.cli import CONF_DIR  # noqa: E402  (registers the config schemas)
-from ssprog.config.validate import build_objective, validate  # noqa: E402
+from ssprog.comparison import program_and_verify  # noqa: E402
+from ssprog.conf import CONF_DIR  # noqa: E402
+from ssprog.config.validate import validate  # noqa: E402
 from ssprog.models.koopman import KoopmanModel  # noqa: E402
 from ssprog.models.serialize import load_model  # noqa: E402
 from ssprog.pipeline import run_job  # noqa: E402
-from ssprog.programming.conservation import ClassSteadyStateMap  # noqa: E402
-from ssprog.programming.solve import solve_program  # noqa: E402
-from ssprog.programming.steady_state import SteadyStateMap  # noqa: E402
+from ssprog.recorder import programming_report  # noqa: E402
 from ssprog.simulate import rk4  # noqa: E402
 from ssprog.systems.base import System  # noqa: E402
 from ssprog.tracking import (  # noqa: E402
@@ -39,7 +37,6 @@ from ssprog.tracking import (  # noqa: E402
     resolve_tracking_uri,
     tracked_run,
 )
-from ssprog.verification import steady_state_or_raise, true_optimum  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 FIG_DIR = HERE / "figures"
@@ -176,65 +173,21 @@ def program_logged_model(
     uri: str, source: mlflow.entities.Run, overrides: list[str], target: str
 ) -> dict:
     """Program the model of run ``source`` for another ``target`` and verify u* on the true
-    ODE (same settings as the pipeline), logged as a new run tagged with the source run."""
+    ODE with the pipeline's own stages (`ssprog.comparison.program_and_verify`), logged as a
+    new run tagged with the source run."""
     cfg = compose_job([*overrides, f"program.target={target}"])
-    system: System = instantiate(cfg.system, _convert_="all")
-    objective = build_objective(cfg.program, system)
+    v = validate(cfg)
     model = run_model(uri, source.info.run_id)
-    C = system.conservation_laws()
-    ss = ClassSteadyStateMap(model, C, system.x0) if C is not None else SteadyStateMap(model)
     exp_id = ensure_experiment(uri, EXPERIMENT)
     mlflow.set_tracking_uri(uri)
     name = f"{source.info.run_name}-{target}"
     with tracked_run(exp_id, run_name=name, tags={"model_from_run": source.info.run_id}):
-        facts = ss.check_assumptions(cfg.program.max_spectral_radius)
-        prog = solve_program(
-            ss,
-            objective,
-            system.input_bounds,
-            constraints=ss.constraints(cfg.program.get("stability_margin")),
-            n_grid=cfg.program.n_grid,
-            n_best=cfg.program.n_best,
-        )
-        vc = cfg.program.verify
-        x_true = steady_state_or_raise(system, prog.u_star, system.x0, vc.tol, vc.max_time)
-        opt = true_optimum(
-            system,
-            objective,
-            system.x0,
-            n_grid=vc.true_grid,
-            n_refine=vc.n_refine,
-            tol=vc.tol,
-            max_time=vc.max_time,
-        )
-        j_star = float(objective.value(x_true))
-        result = {
-            "target": objective.describe(),
-            "status": "ok",
-            "u_star": prog.u_star.tolist(),
-            "predicted_steady_state": prog.x_pred.tolist(),
-            "predicted_objective": prog.j_pred,
-            "true_steady_state_at_u_star": x_true.tolist(),
-            "true_objective_at_u_star": j_star,
-            "true_optimum_u": opt.u.tolist(),
-            "true_optimum_value": opt.value,
-            "regret": objective.regret(opt.value, j_star),
-            "x0": system.x0.tolist(),
-        }
+        programmed, verified = program_and_verify(cfg, v.system, v.objective, model, n_random=0)
+        result = programming_report(v.objective, v.system.x0, programmed, verified)
         mlflow.log_dict(result, "programming.json")
+        keys = ("regret", "predicted_objective", "true_objective_at_u_star", "true_optimum_value")
         mlflow.log_metrics(
-            {
-                **{f"Kx_{k}": v for k, v in facts.items()},
-                **{
-                    k: result[k]
-                    for k in (
-                        "regret",
-                        "predicted_objective",
-                        "true_objective_at_u_star",
-                        "true_optimum_value",
-                    )
-                },
-            }
+            {**{f"Kx_{k}": x for k, x in programmed.facts.items()}, **{k: result[k] for k in keys}}
         )
         result["run_id"] = mlflow.active_run().info.run_id
     return result

@@ -10,10 +10,30 @@ from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
+import lightning as L
 import mlflow
+import torch
 from filelock import FileLock
 from mlflow.tracking import MlflowClient
 from omegaconf import OmegaConf
+
+_DEFAULT_THREADS = torch.get_num_threads()  # restored for jobs with torch_threads=null
+
+
+def reset_global_state(seed: int, threads: int | None) -> None:
+    """Per-job reset, needed when a launcher reuses worker processes: seeds, torch threads
+    (no leak from the previous job), any MLflow run left open."""
+    L.seed_everything(seed, workers=True, verbose=False)
+    torch.set_num_threads(threads or _DEFAULT_THREADS)
+    while mlflow.active_run() is not None:
+        mlflow.end_run("KILLED")
+
+
+def lightning_logger(experiment_name: str, uri: str, run_id: str) -> Any:
+    """Lightning's MLflow logger writing into the job's run (never its default file store)."""
+    from lightning.pytorch.loggers import MLFlowLogger
+
+    return MLFlowLogger(experiment_name=experiment_name, tracking_uri=uri, run_id=run_id)
 
 
 class Terminated(KeyboardInterrupt):

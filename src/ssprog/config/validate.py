@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import functools
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 
+from ssprog.data.trajectories import TrajectoryData
+from ssprog.models.contract import Estimator
 from ssprog.programming.objectives import Objective, Ratio, TargetPoint, TargetState
 from ssprog.systems.base import System
 
@@ -73,10 +77,13 @@ def build_objective(program: DictConfig, system: System) -> Objective:
     raise ConfigError(f"program.objective: unknown {kind!r} (known: state, ratio, target_point)")
 
 
-def _build(node: DictConfig, key: str):
-    """Instantiate a config group; constructor errors become a `ConfigError` naming the key."""
+def _build(node: DictConfig, key: str, partial: bool = False, convert: str = "all"):
+    """Instantiate a config group (``partial``: as a factory); constructor errors become a
+    `ConfigError` naming the key."""
     try:
-        return instantiate(node, _convert_="all")
+        if partial:
+            return instantiate(node, _convert_=convert, _partial_=True)
+        return instantiate(node, _convert_=convert)
     except Exception as err:  # hydra wraps constructor errors
         cause = err.__cause__ or err
         msg = str(cause).splitlines()[0]
@@ -85,26 +92,87 @@ def _build(node: DictConfig, key: str):
 
 @dataclass
 class Validated:
-    """What validation built on the way (cheap objects only)."""
+    """What validation built, handed on to the job: the system, the objective, the data source
+    (a measured file is read here, once), the estimator and the optimiser / scheduler
+    factories."""
 
     system: System
     objective: Objective
+    data_source: Callable[..., TrajectoryData]
+    estimator: Estimator
+    optimizer: Callable | None
+    scheduler: Callable | None
+
+
+#: what the command line's precheck validated, by the job's config, for the job to reuse
+_prechecked: dict[str, Validated] = {}
+
+
+def precheck(cfg: DictConfig) -> None:
+    """Validate a job before anything runs (the command line's first pass) and keep what was
+    built, so that the job validates nothing twice and reads a data file once."""
+    key = OmegaConf.to_yaml(cfg)
+    _prechecked[key] = validate(cfg.copy())
 
 
 def validate(cfg: DictConfig) -> Validated:
     """Validate the composed config before any work; raise `ConfigError` naming the key.
 
-    Also fills the model sizes left as ``???`` from the system's dimensions."""
-    check_schema(cfg)
-    system = _build(cfg.system, "system")
-    _require(isinstance(system, System), "system._target_", "is not an ssprog System")
+    Also fills the model sizes left as ``???`` from the system's dimensions. A job that the
+    precheck validated reuses its system, objective and data; the estimator is built anew here
+    (after the job's seed is set, so its initial weights follow the seed)."""
+    done = _prechecked.pop(OmegaConf.to_yaml(cfg), None)
+    if done is None:
+        check_schema(cfg)
+        system = _build(cfg.system, "system")
+        _require(isinstance(system, System), "system._target_", "is not an ssprog System")
+        _check_tracking(cfg)
+        source = _check_data(cfg, system)
+        _check_training(cfg)
+        _check_program(cfg)
+        _check_system_use(cfg, system)
+    else:
+        system, source = done.system, done.data_source
+    _fill_sizes(cfg, system)
+    estimator = _build(cfg.model, "model")  # constructors check their arguments, naming the key
     _require(
-        cfg.tracking.checkpoint_every_n_epochs >= 0,
-        "tracking.checkpoint_every_n_epochs",
-        f"must be >= 0 (0: only at the end), got {cfg.tracking.checkpoint_every_n_epochs}",
+        isinstance(estimator, Estimator),
+        "model._target_",
+        f"{type(estimator).__name__} does not implement ssprog.models.contract.Estimator "
+        "(iterative, prepare, fit, to_koopman)",
     )
+    optimizer = _build(cfg.optimizer, "optimizer", convert="none") if cfg.optimizer else None
+    scheduler = _build(cfg.scheduler, "scheduler", convert="none") if cfg.scheduler else None
+    OmegaConf.resolve(cfg)
+    objective = done.objective if done else build_objective(cfg.program, system)
+    return Validated(system, objective, source, estimator, optimizer, scheduler)
+
+
+def _check_tracking(cfg: DictConfig) -> None:
+    every = cfg.tracking.checkpoint_every_n_epochs
+    _require(
+        every >= 0,
+        "tracking.checkpoint_every_n_epochs",
+        f"must be >= 0 (0: only at the end), got {every}",
+    )
+    from ssprog.tracking import resolve_tracking_uri  # imports mlflow
+
+    try:
+        resolve_tracking_uri(cfg.tracking.tracking_uri)
+    except ValueError as err:  # its message names tracking.tracking_uri
+        raise ConfigError(str(err)) from err
+
+
+def _loaded(data: TrajectoryData, system: System, seed: int) -> TrajectoryData:
+    """The data source of a measured file: the trajectories read at validation."""
+    return data
+
+
+def _check_data(cfg: DictConfig, system: System) -> Callable[..., TrajectoryData]:
+    """Check the dataset group; return its data source (a measured file is read here)."""
     d = cfg.dataset
     gen = d.generator
+    source = None
     if "path" in gen:  # measured data: the file is read and checked before any work
         from ssprog.data.measured import DataFileError, read_trajectories_csv
 
@@ -114,6 +182,7 @@ def validate(cfg: DictConfig) -> Validated:
             )
         except DataFileError as err:
             raise ConfigError(f"dataset.generator.path: {err}") from err
+        source = functools.partial(_loaded, data)
         _require(
             data.n_trajectories - d.n_val - d.n_test >= 1,
             "dataset.n_test",
@@ -161,6 +230,12 @@ def validate(cfg: DictConfig) -> Validated:
                 f"({gen.n_steps - 1} transitions)",
             )
     _require(d.batch_size >= 1, "dataset.batch_size", f"must be >= 1, got {d.batch_size}")
+    if source is None:
+        source = _build(gen, "dataset.generator", partial=True)
+    return source
+
+
+def _check_training(cfg: DictConfig) -> None:
     if "horizon" in cfg.model:
         _require(cfg.model.horizon >= 1, "model.horizon", "must be >= 1")
     if cfg.optimizer is not None and "lr" in cfg.optimizer:
@@ -169,6 +244,9 @@ def validate(cfg: DictConfig) -> Validated:
     _require(
         cfg.trainer.get("diverge_patience", 1) >= 1, "trainer.diverge_patience", "must be >= 1"
     )
+
+
+def _check_program(cfg: DictConfig) -> None:
     v = cfg.program.verify
     _require(v.tol > 0, "program.verify.tol", f"must be > 0, got {v.tol}")
     _require(v.max_time > 0, "program.verify.max_time", f"must be > 0, got {v.max_time}")
@@ -188,10 +266,17 @@ def validate(cfg: DictConfig) -> Validated:
         "program.sense",
         f"must be 'max' or 'min', got {cfg.program.sense!r}",
     )
+
+
+def _fill_sizes(cfg: DictConfig, system: System) -> None:
     for key, value in (("n_states", system.n_states), ("n_inputs", system.n_inputs)):
         # `in` on a DictConfig is False for ??? values, hence keys()
         if key in cfg.model.keys() and OmegaConf.is_missing(cfg.model, key):  # noqa: SIM118
             cfg.model[key] = value  # mbrl-lib style: sizes left as ??? come from the system
+
+
+def _check_system_use(cfg: DictConfig, system: System) -> None:
+    gen = cfg.dataset.generator
     _require(
         not cfg.model.get("conserve", False) or system.conservation_laws() is not None,
         "model.conserve",
@@ -202,15 +287,5 @@ def validate(cfg: DictConfig) -> Validated:
         "dataset.generator.on_class",
         f"system '{system.name}' has no conservation laws, so no class to draw on",
     )
-    if "_target_" in cfg.model and not cfg.model.get("_partial_", False):
-        _build(cfg.model, "model")  # constructors check their arguments, naming the key
     if system.x0 is None:
         raise ConfigError("system.x0: a common initial state is needed for verification")
-    from ssprog.tracking import resolve_tracking_uri  # imports mlflow
-
-    try:
-        resolve_tracking_uri(cfg.tracking.tracking_uri)
-    except ValueError as err:  # its message names tracking.tracking_uri
-        raise ConfigError(str(err)) from err
-    OmegaConf.resolve(cfg)
-    return Validated(system=system, objective=build_objective(cfg.program, system))

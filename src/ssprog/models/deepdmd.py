@@ -4,14 +4,19 @@ from __future__ import annotations
 
 import copy
 from collections.abc import Mapping, Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
 from torch import nn
 
-from ssprog.data.trajectories import Standardizer
+from ssprog.data.trajectories import Standardizer, TrajectoryData
 from ssprog.models.dictionaries import build_features
 from ssprog.models.koopman import MIXED_FORMS, KoopmanModel, mixed_features
+
+if TYPE_CHECKING:
+    from ssprog.systems.base import System
+    from ssprog.training.setup import TrainingSetup
 
 EXPLICIT_FORMS = ("none", "sep_ux")  # steady state (I - A(u))^-1 Ku psi_u, A not state-dependent
 DEFAULT_STABILITY_WEIGHT = 10.0  # sep_ux without it diverged on the IFFL at lr 1e-2
@@ -98,7 +103,7 @@ class DeepKoopman(nn.Module):
         mixed: str = "none",
         n_lift_xu: int = 10,
         mixed_inputs: int | None = None,
-        horizon: int = 30,
+        horizon: int = 20,
         multistep_weight: float = 1.0,
         lambda1: float = 0.0,
         lambda2: float = 0.0,
@@ -377,6 +382,66 @@ class DeepKoopman(nn.Module):
             total = total + self.lambda2 * sum(p.abs().sum() for p in nets)
         terms["loss"] = total
         return terms
+
+    iterative = True  # trained by epochs (`ssprog.models.contract.Estimator`)
+
+    def prepare(
+        self, train: TrajectoryData, x_scaler: Standardizer, u_scaler: Standardizer, system: System
+    ) -> dict[str, float]:
+        """Fit the fixed dictionaries, take the conserved totals (``conserve``) and the rest
+        states of the training trajectories (``rest_weight``); returns facts to log."""
+        self.fit_observables(
+            x_scaler.transform(train.X), u_scaler.transform(train.U), x_scaler, u_scaler
+        )
+        if self.conserve:  # the totals, on the scaled state
+            self.set_conserved(system.conservation_laws() * x_scaler.std)
+        if self.rest_weight <= 0:
+            return {}
+        x_rest, u_rest = train.rest_states(self.rest_tol)
+        self.set_rest_states(x_scaler.transform(x_rest), u_scaler.transform(u_rest))
+        return {"n_rest_trajectories": len(x_rest)}
+
+    def fit(
+        self,
+        train: TrajectoryData,
+        x_scaler: Standardizer,
+        u_scaler: Standardizer,
+        *,
+        val: TrajectoryData | None = None,
+        test: TrajectoryData | None = None,
+        setup: TrainingSetup | None = None,
+    ) -> dict[str, Any]:
+        """Train in place with Lightning on windows of ``horizon`` transitions (validation on
+        whole ``val`` trajectories); the best-validation weights are kept."""
+        from ssprog.data.datamodule import TrajectoryDataModule
+        from ssprog.training.fit import fit_deepdmd
+
+        if val is None or setup is None:
+            raise ValueError("deepDMD needs validation trajectories and a TrainingSetup")
+        s = setup
+        dm = TrajectoryDataModule(
+            train,
+            val,
+            test if test is not None else val,
+            x_scaler,
+            u_scaler,
+            window=self.horizon,
+            batch_size=s.batch_size,
+            seed=s.seed,
+        )
+        return fit_deepdmd(
+            self,
+            dm,
+            s.optimizer,
+            s.scheduler,
+            s.trainer,
+            ckpt_dir=s.ckpt_dir,
+            logger=s.logger,
+            resume_from=s.resume_from,
+            extra_callbacks=s.callbacks,
+            upload_checkpoint=s.upload_checkpoint,
+            upload_every=s.upload_every,
+        )
 
     def to_koopman(self, x_scaler: Standardizer, u_scaler: Standardizer) -> KoopmanModel:
         """A float64 `KoopmanModel` copy of this network (detached from training)."""

@@ -13,6 +13,7 @@ import torch
 from torch import nn
 
 from ssprog.data.trajectories import Standardizer, TrajectoryData
+from ssprog.models.contract import ClosedForm
 from ssprog.models.koopman import KoopmanModel
 
 VERTEX_NOTE = (
@@ -60,7 +61,7 @@ def fit_facts(G: np.ndarray, Y: np.ndarray, W: np.ndarray) -> dict[str, float]:
     }
 
 
-class DMDc(nn.Module):
+class DMDc(ClosedForm, nn.Module):
     """DMDc with optional offset (``affine``), rank truncation and the two-stage variant
     (A, c from unforced trajectories first, then B with them fixed)."""
 
@@ -95,9 +96,10 @@ class DMDc(nn.Module):
         train: TrajectoryData,
         x_scaler: Standardizer | None = None,
         u_scaler: Standardizer | None = None,
+        **unused: object,
     ) -> dict[str, float]:
         """Least-squares fit on the snapshot matrices of ``train`` (physical units; the
-        scalers are not used by the fit). Returns facts to log."""
+        scalers, validation data and training setup are not used). Returns facts to log."""
         n, m = self.n_states, self.n_inputs
         unforced = np.all(train.U == 0, axis=(1, 2))
         if not self.two_stage:

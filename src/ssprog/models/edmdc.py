@@ -14,6 +14,7 @@ import torch
 from torch import nn
 
 from ssprog.data.trajectories import Standardizer, TrajectoryData
+from ssprog.models.contract import ClosedForm
 from ssprog.models.dictionaries import StateInclusive, build_features
 from ssprog.models.dmdc import fit_facts, solve_lstsq
 from ssprog.models.koopman import KoopmanModel, mixed_features
@@ -23,7 +24,7 @@ DEFAULT_X = ({"kind": "monomials", "degree": 2},)
 DEFAULT_U = ({"kind": "monomials", "degree": 4},)
 
 
-class EDMDc(nn.Module):
+class EDMDc(ClosedForm, nn.Module):
     """EDMDc with dictionaries from config entries (see `build_features`).
 
     The constant observable, if any, is the last input observable (a constant state
@@ -105,9 +106,14 @@ class EDMDc(nn.Module):
         return torch.cat(parts, dim=-1)
 
     def fit(
-        self, train: TrajectoryData, x_scaler: Standardizer, u_scaler: Standardizer
+        self,
+        train: TrajectoryData,
+        x_scaler: Standardizer,
+        u_scaler: Standardizer,
+        **unused: object,
     ) -> dict[str, float]:
-        """Fit the dictionaries (RBF centres) and the Koopman blocks on scaled training data."""
+        """Fit the dictionaries (RBF centres) and the Koopman blocks on scaled training data
+        (validation data and training setup are not used)."""
         z = x_scaler.transform(train.X)
         v = u_scaler.transform(train.U)
         self.lift_x.fit(z.reshape(-1, self.n_states), x_scaler)

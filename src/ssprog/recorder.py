@@ -1,0 +1,258 @@
+"""One place that turns stage results into an MLflow run: params, metrics, tags, figures,
+checkpoints, the model and ``programming.json`` (the logged layout is defined here)."""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator, Mapping
+from pathlib import Path
+from typing import Any
+
+import matplotlib.pyplot as plt
+import mlflow
+import numpy as np
+import torch
+from matplotlib.figure import Figure
+from omegaconf import DictConfig, OmegaConf
+
+from ssprog import plotting
+from ssprog.models.serialize import save_model
+from ssprog.programming.objectives import Objective
+from ssprog.stages.data import PreparedData
+from ssprog.stages.fit import Fitted
+from ssprog.stages.program import Programmed
+from ssprog.stages.verify import Verified
+from ssprog.systems.base import System
+from ssprog.tracking import tracked_run
+
+CURVES = ("train_loss", "val_multistep_rel_err")
+
+
+def programming_report(
+    objective: Objective,
+    x0: np.ndarray,
+    programmed: Programmed | None = None,
+    verified: Verified | None = None,
+    status: str | None = None,
+    reason: str | None = None,
+    premise: bool = False,
+) -> dict[str, Any]:
+    """``programming.json``: the target, the status and what the program and the verification
+    found (``premise``: the true system did not settle before any training)."""
+    if premise:
+        return {"target": objective.describe(), "status": status, "reason": reason}
+    out: dict[str, Any] = {
+        "target": objective.describe(),
+        "sense": objective.sense,
+        "status": status or ("ok" if verified is not None else "started"),
+    }
+    if programmed is not None:
+        p = programmed.result
+        out.update(
+            u_star=p.u_star.tolist(),
+            predicted_steady_state=p.x_pred.tolist(),
+            predicted_objective=p.j_pred,
+            active_bounds=p.active_bounds,
+            at_vertex=p.at_vertex,
+            **programmed.solution,
+            starts=p.starts,
+        )
+        if programmed.note:
+            out["model_note"] = programmed.note
+    if verified is not None:
+        v = verified
+        out.update(
+            true_steady_state_at_u_star=v.x_true.tolist(),
+            true_objective_at_u_star=v.j_star,
+            true_optimum_u=v.optimum.u.tolist(),
+            true_optimum_steady_state=v.optimum.x.tolist(),
+            true_optimum_value=v.optimum.value,
+            regret=v.regret,
+            steady_state_rel_err_at_u_star=v.ss_rel_err,
+            random_inputs=v.random_inputs(),
+            x0=np.asarray(x0).tolist(),
+        )
+    if reason is not None:
+        out["reason"] = reason
+    return out
+
+
+class RunRecorder:
+    """Records one job into the active MLflow run; ``out`` is a scratch folder for files."""
+
+    def __init__(self, uri: str, run_id: str, out: Path) -> None:
+        self.uri, self.run_id, self.out = uri, run_id, out
+        self._programming: dict[str, Any] | None = None
+
+    @classmethod
+    @contextlib.contextmanager
+    def open(
+        cls,
+        uri: str,
+        experiment_id: str,
+        cfg: DictConfig,
+        params: Mapping[str, str],
+        out: Path,
+        resumed: Any = None,
+        tags: Mapping[str, str] | None = None,
+    ) -> Iterator[RunRecorder]:
+        """A new run (params, ``config.yaml``) or the continued run of ``resumed`` (a
+        `ssprog.resume.ResumePoint`); ``programming.json`` is written once when it ends."""
+        mlflow.set_tracking_uri(uri)
+        with tracked_run(
+            experiment_id,
+            run_name=cfg.tracking.run_name,
+            run_id=resumed.run_id if resumed else None,
+            parent_run_id=cfg.tracking.get("parent_run_id"),
+            tags=tags,
+        ) as run:
+            rec = cls(uri, run.info.run_id, out)
+            if resumed is None:
+                mlflow.log_params(params)
+                mlflow.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
+            else:  # same run: params stay, allowed changes are named in the tag
+                mlflow.set_tag("resumed_from", resumed.describe())
+                mlflow.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config_resume.yaml")
+            try:
+                yield rec
+            finally:
+                rec._write_programming()
+
+    def metrics(self, values: Mapping[str, float]) -> None:
+        """Log metrics (numbers only)."""
+        mlflow.log_metrics(dict(values))
+
+    def tags(self, values: Mapping[str, str]) -> None:
+        """Set tags on the run."""
+        mlflow.set_tags(dict(values))
+
+    def figures(self, figs: Mapping[str, Figure]) -> None:
+        """Save each figure as ``figures/<name>`` (PNG) and log it."""
+        for name, fig in figs.items():
+            path = self.out / "figures" / name
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fig.savefig(path, dpi=130)
+            plt.close(fig)
+            mlflow.log_artifact(str(path), artifact_path="figures")
+
+    def split(self, data: PreparedData) -> None:
+        """The trajectory indices of train / val / test (``split.json``)."""
+        mlflow.log_dict(data.split_lists(), "split.json")
+
+    @property
+    def checkpoint_dir(self) -> Path:
+        """Where Lightning writes this job's checkpoints."""
+        return self.out / "checkpoints"
+
+    def upload_checkpoint(self, path: Path) -> None:
+        """Copy one checkpoint file into the run now (survives a SIGKILL later)."""
+        mlflow.log_artifact(str(path), "checkpoints")
+
+    def checkpoints(self) -> None:
+        """Log every checkpoint written so far (also after a failed or interrupted fit)."""
+        if self.checkpoint_dir.is_dir():
+            mlflow.log_artifacts(str(self.checkpoint_dir), artifact_path="checkpoints")
+
+    def training_curves(self) -> None:
+        """``figures/training_curves.png`` from the metric history logged during training."""
+        client = mlflow.MlflowClient(self.uri)
+        hist = {
+            n: [(m.step, m.value) for m in client.get_metric_history(self.run_id, n)]
+            for n in CURVES
+        }
+        self.figures({"training_curves.png": plotting.training_curves_figure(hist)})
+
+    def model(
+        self,
+        fitted: Fitted,
+        data: PreparedData,
+        kwargs: Mapping[str, Any],
+        system: System,
+        pyfunc: bool,
+    ) -> None:
+        """The fit's metrics, ``model/koopman.pt`` and (``pyfunc``) the MLflow pyfunc model."""
+        self.metrics(fitted.metrics())
+        path = self.out / "model" / "koopman.pt"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        save_model(
+            fitted.estimator,
+            data.x_scaler,
+            data.u_scaler,
+            path,
+            dict(kwargs),
+            system.state_names,
+            system.input_names,
+        )
+        mlflow.log_artifact(str(path), artifact_path="model")
+        if pyfunc:
+            _log_pyfunc(path, fitted, system)
+
+    def programming(self, report: dict[str, Any], status_tag: str | None = None) -> None:
+        """Keep ``programming.json`` to write when the run ends; tag ``program_status``."""
+        self._programming = report
+        if status_tag is not None:
+            mlflow.set_tag("program_status", status_tag)
+
+    def programmed(self, programmed: Programmed) -> None:
+        """The solution's facts as metrics, the model's note as a tag."""
+        self.metrics(programmed.solution)
+        if programmed.note:
+            mlflow.set_tag("model_note", programmed.note)
+
+    def verified(
+        self,
+        verified: Verified,
+        programmed: Programmed,
+        times: Mapping[str, float],
+    ) -> None:
+        """The regret and what goes with it, as metrics and tags."""
+        v, p = verified, programmed.result
+        self.metrics(
+            {
+                "regret": v.regret,
+                "true_objective_at_u_star": v.j_star,
+                "true_optimum_value": v.optimum.value,
+                "predicted_objective": p.j_pred,
+                "steady_state_rel_err_at_u_star": v.ss_rel_err,
+                "random_inputs_ss_rel_err": v.random_mean_error(),
+                **{f"u_star_{j}": float(u) for j, u in enumerate(p.u_star)},
+                **times,
+            }
+        )
+        self.tags(
+            {
+                "program_status": "ok",
+                "u_star_at_vertex": str(p.at_vertex),
+                "true_optimum": "from this process's cache" if v.optimum_cached else "computed",
+            }
+        )
+
+    def _write_programming(self) -> None:
+        if self._programming is not None:
+            mlflow.log_dict(self._programming, "programming.json")
+
+
+def _log_pyfunc(model_path: Path, fitted: Fitted, system: System) -> None:
+    """Log the model as an MLflow pyfunc (models from code) with an input/params signature."""
+    import pandas as pd
+    from mlflow.models import infer_signature
+
+    from ssprog import mlflow_model
+
+    u_mid = (system.input_low + system.input_high) / 2
+    example = pd.DataFrame(
+        [[*system.x0, *u_mid]], columns=[*system.state_names, *system.input_names]
+    )
+    pred = fitted.model.predict(system.x0[None], np.repeat(u_mid[None, None], 3, axis=1))[0]
+    out = pd.DataFrame(pred, columns=list(system.state_names))
+    out.insert(0, "step", np.arange(len(out)))
+    out.insert(0, "case", 0)
+    signature = infer_signature(example, out, params={"n_steps": 99})
+    mlflow.pyfunc.log_model(
+        name="koopman_model",
+        python_model=mlflow_model.__file__,
+        signature=signature,
+        input_example=example,
+        artifacts={"model": str(model_path)},
+        pip_requirements=[f"torch=={torch.__version__.split('+')[0]}", "ssprog"],
+    )
