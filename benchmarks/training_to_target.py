@@ -18,7 +18,7 @@ import torch
 from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 
-from ssprog.cli import CONF_DIR
+from ssprog.conf import CONF_DIR
 from ssprog.config.validate import validate
 from ssprog.data.datamodule import TrajectoryDataModule
 from ssprog.data.trajectories import Standardizer, split_trajectories

@@ -12,7 +12,8 @@ from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from hypothesis import settings
 
-from ssprog.cli import CONF_DIR
+import ssprog.config  # noqa: F401  (registers the config schemas)
+from ssprog.conf import CONF_DIR
 
 torch.set_num_threads(1)
 os.environ.setdefault("MLFLOW_ENABLE_ASYNC_LOGGING", "false")
@@ -25,7 +26,7 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "deterministic"))
 
 
 def compose_config(overrides: list[str] | None = None):
-    """Compose ``conf/config.yaml`` with overrides, as the ``ssprog`` app would."""
+    """Compose ``ssprog/conf/config.yaml`` with overrides, as the ``ssprog`` app would."""
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         return compose(config_name="config", overrides=list(overrides or []))

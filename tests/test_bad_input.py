@@ -141,6 +141,7 @@ def test_sweep_error_names_the_bad_job(tiny, monkeypatch, capsys, tmp_path):
     assert "model.horizon=30): model.horizon: 30 is longer than the trajectories" in err[0]
 
 
+@pytest.mark.slow
 def test_console_script_prints_one_line(tmp_path):
     """The installed ``ssprog`` script itself (not Hydra's multi-line report)."""
     proc = subprocess.run(

@@ -342,6 +342,7 @@ def test_bad_baseline_config_names_the_key(overrides, key):
         validate(compose_config(overrides))
 
 
+@pytest.mark.slow
 def test_dmdc_pipeline_run_notes_the_vertex(store, tmp_path):
     """A short model=dmdc job run as a nested child: u* is a vertex and the run says so."""
     small = [

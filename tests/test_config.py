@@ -69,7 +69,7 @@ def test_sweep_precheck_composes_each_job_as_hydra_does():
     from hydra.core.global_hydra import GlobalHydra
     from omegaconf import OmegaConf
 
-    from ssprog.cli import CONF_DIR
+    from ssprog.conf import CONF_DIR
     from ssprog.config.precheck import compose_jobs, first_error, job_overrides
 
     args = [

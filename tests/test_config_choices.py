@@ -9,7 +9,7 @@ from conftest import compose_config
 from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
-from ssprog.cli import CONF_DIR
+from ssprog.conf import CONF_DIR
 from ssprog.config.validate import ConfigError, validate
 
 GROUPS = (

@@ -82,6 +82,7 @@ def test_saved_model_keeps_the_fitted_dictionary(tmp_path):
     )
 
 
+@pytest.mark.slow
 def test_tiny_pipeline_trains_and_programs_with_fixed_dictionaries(tiny, store, tmp_path):
     err = run_job(
         compose_config(

@@ -5,11 +5,14 @@ from __future__ import annotations
 import tempfile
 
 import mlflow
+import pytest
 import torch
 from conftest import compose_config
 from runstate import FAST, load_json, runs
 
 from ssprog.pipeline import run_job
+
+pytestmark = pytest.mark.slow  # whole jobs
 
 
 def _weights(store: str, run_id: str) -> dict[str, torch.Tensor]:

@@ -17,7 +17,7 @@ from conftest import compose_config
 from runstate import DMDC, FAST, artifacts, history, load_json, only_run
 from test_properties import _random_model
 
-import ssprog.pipeline as pipeline
+import ssprog.stages.verify as verify_stage
 from ssprog.models.deepdmd import DeepKoopman
 from ssprog.models.dmdc import DMDc
 from ssprog.pipeline import run_job
@@ -64,6 +64,7 @@ def assert_no_result(run, store) -> None:
 # ---- divergent training -----------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_huge_learning_rate_stops_at_once(tiny, store):
     with pytest.raises(TrainingDiverged, match="non-finite training loss at epoch 0"):
         run_job(compose_config([*tiny, *FAST, "optimizer.lr=1e6"]))
@@ -76,6 +77,7 @@ def test_huge_learning_rate_stops_at_once(tiny, store):
     assert_no_result(run, store)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "what, patience, message, calls",
     [
@@ -126,6 +128,7 @@ def test_divergence_after_an_epoch_keeps_what_was_logged(
     assert_no_result(run, store)
 
 
+@pytest.mark.slow
 def test_overflowing_rollouts_in_one_epoch_do_not_fail_the_run(tiny, store, monkeypatch):
     """Validation rollouts that overflow in epoch 0 only (an untrained model) are logged as
     inf and training goes on; the best checkpoint is a later, finite epoch."""
@@ -140,6 +143,7 @@ def test_overflowing_rollouts_in_one_epoch_do_not_fail_the_run(tiny, store, monk
     assert np.isclose(run.data.metrics["best_val_multistep_rel_err"], min(vals[1:]))
 
 
+@pytest.mark.slow
 def test_rollouts_that_overflow_in_every_epoch_fail_the_run(tiny, store, monkeypatch):
     """Fewer epochs than trainer.diverge_patience, all overflowing: FAILED, no model used."""
     poison_validation_rollouts(monkeypatch, lambda net: True)
@@ -153,6 +157,7 @@ def test_rollouts_that_overflow_in_every_epoch_fail_the_run(tiny, store, monkeyp
 # ---- the learned model breaks the paper's Assumption 2 -------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "scale, reason",
     [
@@ -216,6 +221,7 @@ class _Draining(IFFL):
         return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "fault, reason",
     [
@@ -225,7 +231,7 @@ class _Draining(IFFL):
 )
 def test_true_system_failing_at_u_star_is_reported_not_as_regret(store, monkeypatch, fault, reason):
     """The model and u* are fine; the true system at u* is not: reported, never a regret."""
-    real = pipeline.steady_state_or_raise
+    real = verify_stage.steady_state_or_raise
     calls = []
 
     def at_u_star(system, u, x0, tol, max_time):
@@ -243,7 +249,7 @@ def test_true_system_failing_at_u_star_is_reported_not_as_regret(store, monkeypa
         )
         return real(bad, u, x0, tol=tol, max_time=max_time)
 
-    monkeypatch.setattr(pipeline, "steady_state_or_raise", at_u_star)
+    monkeypatch.setattr(verify_stage, "steady_state_or_raise", at_u_star)
     with pytest.raises(NoSteadyState, match=reason):
         run_job(compose_config([*DMDC, f"tracking.tracking_uri={store}"]))
     assert len(calls) == 2
@@ -257,6 +263,7 @@ def test_true_system_failing_at_u_star_is_reported_not_as_regret(store, monkeypa
     assert_no_result(run, store)
 
 
+@pytest.mark.slow
 def test_true_system_without_steady_state_fails_before_training(store):
     """The premise check: a system that does not settle within max_time fails at stage 0."""
     with pytest.raises(NoSteadyState, match="within 0.4 time units"):
@@ -285,6 +292,7 @@ def _interrupt(how: str):
     return action
 
 
+@pytest.mark.slow
 def test_sigterm_marks_the_run_killed_and_keeps_the_checkpoint(tiny, store, monkeypatch):
     at_epoch_start(monkeypatch, 2, _interrupt("sigterm"))
     # as in an interactive shell (a background job may start with SIGINT ignored)
@@ -307,6 +315,7 @@ def test_sigterm_marks_the_run_killed_and_keeps_the_checkpoint(tiny, store, monk
     assert "checkpoints/last.ckpt" in artifacts(store, run.info.run_id)
 
 
+@pytest.mark.slow
 def test_ctrl_c_then_resume_continues_the_same_run(tiny, store, monkeypatch):
     at_epoch_start(monkeypatch, 2, _interrupt("ctrl-c"))
     # validation error made worse each epoch: the best epoch is 0, the last one 1, and the
@@ -357,6 +366,7 @@ run_job(compose_config({overrides!r}))
 """
 
 
+@pytest.mark.slow
 def test_sigkill_leaves_a_checkpoint_to_resume_from(tiny, store, tmp_path):
     """A process killed outright (SIGKILL, the OOM killer) cannot log anything at the end;
     the last checkpoint was copied into the run after every epoch, so it resumes."""

@@ -105,6 +105,7 @@ def test_bad_file_fails_validation_before_any_run(csv_file, tmp_path, small):
         validate(cfg)
 
 
+@pytest.mark.slow
 def test_pipeline_runs_on_measured_data(csv_file, small, store):
     _, path = csv_file
     cfg = compose_config(

@@ -242,6 +242,7 @@ def test_program_keys_are_validated(tiny):
         DeepKoopman(3, 2, n_lift_u=3, mixed="sep_ux", mixed_inputs=9)
 
 
+@pytest.mark.slow
 def test_tiny_pipeline_with_sep_ux_logs_stability_and_consistency(tiny, store, tmp_path):
     err = run_job(
         compose_config(

@@ -84,6 +84,7 @@ def test_conserve_on_a_system_without_conservation_laws_names_the_key():
         validate(compose_config(["model.conserve=true"]))
 
 
+@pytest.mark.slow
 def test_tiny_promoter_pipeline_with_a_conserving_model(store):
     cfg = compose_config([*PROMOTER_TINY, "model.conserve=true", f"tracking.tracking_uri={store}"])
     run_job(cfg)
@@ -96,6 +97,7 @@ def test_tiny_promoter_pipeline_with_a_conserving_model(store):
     assert 1 <= m["n_rest_trajectories"] <= 6 and m["train_rest"] > 0  # the preset's rest loss
 
 
+@pytest.mark.slow
 def test_no_training_trajectory_at_rest_fails_the_run_naming_the_key(store):
     cfg = compose_config([*PROMOTER_TINY, "model.rest_tol=1e-9", f"tracking.tracking_uri={store}"])
     with pytest.raises(ValueError, match="model.rest_tol"):

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import mlflow
 import numpy as np
+import pytest
 from conftest import compose_config
 
 from ssprog import optimum_cache
@@ -52,6 +53,7 @@ def test_cached_optimum_is_the_computed_one():
     assert np.array_equal(first.u, fresh.u) and first.value == fresh.value
 
 
+@pytest.mark.slow
 def test_second_job_reuses_the_optimum_and_a_changed_system_does_not(tiny, store):
     optimum_cache.clear()
     for extra in ([], ["seed=1"], ["system.params.k4=2.5"]):

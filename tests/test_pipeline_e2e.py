@@ -7,9 +7,12 @@ import json
 import mlflow
 import numpy as np
 import pandas as pd
+import pytest
 from conftest import compose_config
 
 from ssprog.pipeline import run_job
+
+pytestmark = pytest.mark.slow  # whole jobs
 
 FIGURES = {
     "prediction_vs_truth.png",

@@ -3,14 +3,19 @@ ramp-input data, Koopman steady states on a conservation class, and a pipeline r
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import mlflow
 import numpy as np
 import pytest
 import torch
 from conftest import compose_config
 
+from ssprog.comparison import job_model, program_target
 from ssprog.data.generators import ramp_inputs
 from ssprog.data.trajectories import Standardizer
+from ssprog.equilibria import class_spectrum
 from ssprog.models.koopman import KoopmanModel
 from ssprog.pipeline import run_job
 from ssprog.programming.conservation import ClassSteadyStateMap
@@ -20,7 +25,6 @@ from ssprog.systems.combinatorial_promoter import (
     CombinatorialPromoter,
     CombinatorialPromoterPrinted,
 )
-from ssprog.systems.equilibria import class_spectrum
 from ssprog.verification import NoSteadyState, steady_state_or_raise, true_steady_state
 
 BOX = {"input_low": [0.01, 0.01], "input_high": [1.0, 1.0], "dt": 5.0, "max_step": 0.1}
@@ -176,6 +180,7 @@ def test_class_steady_state_of_a_conserving_bilinear_model():
     assert abs(ut.grad[0].item() - fd) < 1e-4
 
 
+@pytest.mark.slow
 def test_tiny_pipeline_on_the_printed_model_fails_with_no_steady_state(store):
     cfg = compose_config(
         [*PROMOTER_TINY, "system=combinatorial_promoter_printed", f"tracking.tracking_uri={store}"]
@@ -189,7 +194,8 @@ def test_tiny_pipeline_on_the_printed_model_fails_with_no_steady_state(store):
     assert "regret" not in run.data.metrics
 
 
-def test_tiny_pipeline_on_the_corrected_model_reports_a_regret(store):
+@pytest.mark.slow
+def test_tiny_pipeline_on_the_corrected_model_reports_a_regret(store, tmp_path):
     cfg = compose_config([*PROMOTER_TINY, f"tracking.tracking_uri={store}"])
     run_job(cfg)
     client = mlflow.MlflowClient(store)
@@ -198,6 +204,15 @@ def test_tiny_pipeline_on_the_corrected_model_reports_a_regret(store):
     m = run.data.metrics
     assert np.isfinite(m["regret"]) and m["regret"] >= -1e-6
     assert m["Kx_class_spectral_radius"] < 1
+    # the side-by-side experiments' "program + verify" is the pipeline's own (on the class)
+    logged = json.loads(
+        Path(
+            client.download_artifacts(run.info.run_id, "programming.json", str(tmp_path))
+        ).read_text()
+    )
+    again = program_target(cfg, job_model(store, run.info.run_id), "x6")
+    assert again["u_star"] == logged["u_star"]
+    assert again["regret"] == logged["regret"] == m["regret"]
 
 
 def test_on_class_initial_states_carry_the_totals_of_x0():

@@ -17,6 +17,8 @@ import mlflow
 import pytest
 from sweep_helpers import FAST, run_ssprog, runs_by_kind
 
+pytestmark = pytest.mark.slow  # an MLflow server and whole jobs
+
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
 

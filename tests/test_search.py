@@ -32,6 +32,7 @@ def _search(tmp_path, store, *extra):
     return search, overrides
 
 
+@pytest.mark.slow
 def test_search_resumes_after_ctrl_c_and_agrees_with_mlflow_on_the_best_trial(
     tmp_path, store, monkeypatch
 ):
@@ -67,6 +68,7 @@ def test_search_resumes_after_ctrl_c_and_agrees_with_mlflow_on_the_best_trial(
     assert best_run.data.tags["optuna.trial"] == str(best.number)
 
 
+@pytest.mark.slow
 def test_a_bad_trial_is_pruned_and_its_run_ends_killed(tmp_path, store):
     search, overrides = _search(
         tmp_path,

@@ -7,6 +7,7 @@ import multiprocessing as mp
 import re
 
 import mlflow
+import pytest
 from mlflow.tracking import MlflowClient
 
 from ssprog.tracking import ensure_experiment, tracked_run
@@ -53,6 +54,7 @@ def _in_parallel(target, uri: str, n: int) -> dict[int, str]:
     return results
 
 
+@pytest.mark.slow
 def test_parallel_jobs_on_a_fresh_store_race_without_the_lock(tmp_path):
     results = _in_parallel(_bare_job, f"sqlite:///{tmp_path / 'bare.db'}", 4)
     errors = [r for r in results.values() if r != "ok"]
@@ -60,6 +62,7 @@ def test_parallel_jobs_on_a_fresh_store_race_without_the_lock(tmp_path):
     assert all(MIGRATION_RACE.search(e) for e in errors), errors
 
 
+@pytest.mark.slow
 def test_eight_parallel_jobs_on_a_fresh_store_log_eight_runs(tmp_path):
     uri = f"sqlite:///{tmp_path / 'new' / 'mlflow.db'}"
     (tmp_path / "new").mkdir()

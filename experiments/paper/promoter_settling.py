@@ -13,7 +13,7 @@ import numpy as np
 from common import compose_job
 from hydra.utils import instantiate
 
-from ssprog.systems.equilibria import attracting_equilibria
+from ssprog.equilibria import attracting_equilibria
 
 
 def main() -> None:

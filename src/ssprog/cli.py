@@ -1,26 +1,25 @@
-"""The ``ssprog`` console script: a Hydra app over the config tree in ``conf/``."""
+"""The ``ssprog`` console script: a Hydra app over the config tree in ``ssprog/conf/`` (plus a
+user's own folder given with ``--config-dir DIR``)."""
 
 from __future__ import annotations
 
 import logging
 import sys
 import warnings
-from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig
 
+from ssprog.conf import CONF_DIR, CONF_PATH
 from ssprog.config.precheck import first_error, one_line
 from ssprog.config.schema import register
-
-CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
 
 register()
 
 
-@hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="config")
+@hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")
 def _app(cfg: DictConfig) -> float:
     import mlflow
 

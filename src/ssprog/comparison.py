@@ -5,29 +5,32 @@ targets on the true ODE (true optima computed once per process, `ssprog.optimum_
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import tempfile
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import mlflow
+import numpy as np
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
 from omegaconf import DictConfig
 
-from ssprog.cli import CONF_DIR
-from ssprog.config.validate import build_objective, validate
+from ssprog.conf import CONF_DIR
+from ssprog.config.validate import validate
 from ssprog.models.koopman import KoopmanModel
 from ssprog.models.serialize import load_model
-from ssprog.optimum_cache import shared_true_optimum
+from ssprog.optimum_cache import verify_job
 from ssprog.pipeline import run_job
-from ssprog.programming.solve import solve_program
-from ssprog.programming.steady_state import SteadyStateMap
+from ssprog.programming.objectives import Objective
+from ssprog.stages.program import Programmed, ProgramSettings, program_model
+from ssprog.stages.verify import Verified, VerifySettings
+from ssprog.systems.base import System
 from ssprog.tracking import ensure_experiment, resolve_tracking_uri
-from ssprog.verification import steady_state_or_raise
 
 
 def compose_job(overrides: Sequence[str]) -> DictConfig:
-    """``conf/config.yaml`` composed with ``overrides``."""
+    """``ssprog/conf/config.yaml`` composed with ``overrides``."""
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         return compose(config_name="config", overrides=list(overrides))
@@ -96,27 +99,36 @@ def job_model(uri: str, run_id: str) -> KoopmanModel:
         return load_model(path)
 
 
+def program_and_verify(
+    cfg: DictConfig,
+    system: System,
+    objective: Objective,
+    model: KoopmanModel,
+    train_U: np.ndarray | None = None,
+    n_random: int | None = None,
+) -> tuple[Programmed, Verified]:
+    """The job's program and verification stages for ``model``, as the pipeline runs them (on
+    the conservation class where there is one; the true optimum once per process).
+    ``n_random`` overrides ``program.verify.n_random``."""
+    programmed = program_model(
+        model, system, objective, ProgramSettings.from_mapping(cfg.program), train_U
+    )
+    settings = VerifySettings.from_mapping(cfg.program.verify)
+    if n_random is not None:
+        settings = dataclasses.replace(settings, n_random=n_random)
+    verified = verify_job(cfg, system, objective, programmed, settings)
+    return programmed, verified
+
+
 def program_target(cfg: DictConfig, model: KoopmanModel, target: str) -> dict[str, object]:
     """Program ``model`` for ``target`` as the job's program group says, verify u* on the true
     ODE and return u* and the regret (the true optimum computed once per process)."""
     cfg = cfg.copy()
     cfg.program.target = target
     v = validate(cfg)
-    p, vc, system = cfg.program, cfg.program.verify, v.system
-    obj = build_objective(p, system)
-    ss = SteadyStateMap(model, newton_tol=p.newton_tol, newton_maxiter=p.newton_maxiter)
-    prog = solve_program(
-        ss,
-        obj,
-        system.input_bounds,
-        constraints=ss.constraints(p.stability_margin),
-        n_grid=p.n_grid,
-        n_best=p.n_best,
-    )
-    x = steady_state_or_raise(system, prog.u_star, system.x0, tol=vc.tol, max_time=vc.max_time)
-    opt, _ = shared_true_optimum(cfg, system, obj)
+    programmed, verified = program_and_verify(cfg, v.system, v.objective, model, n_random=0)
     return {
-        "u_star": prog.u_star.tolist(),
-        "at_vertex": prog.at_vertex,
-        "regret": obj.regret(opt.value, float(obj.value(x))),
+        "u_star": programmed.u_star.tolist(),
+        "at_vertex": programmed.result.at_vertex,
+        "regret": verified.regret,
     }

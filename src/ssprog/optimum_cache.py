@@ -10,6 +10,8 @@ from collections import OrderedDict
 from omegaconf import DictConfig, OmegaConf
 
 from ssprog.programming.objectives import Objective
+from ssprog.stages.program import Programmed
+from ssprog.stages.verify import Verified, VerifySettings, verify_u_star
 from ssprog.systems.base import System
 from ssprog.verification import TrueOptimum, true_optimum
 
@@ -57,6 +59,24 @@ def shared_true_optimum(
     while len(_cache) > MAX_ENTRIES:
         _cache.popitem(last=False)
     return opt, False
+
+
+def verify_job(
+    cfg: DictConfig,
+    system: System,
+    objective: Objective,
+    programmed: Programmed,
+    settings: VerifySettings,
+) -> Verified:
+    """The verification stage for the job ``cfg``, its true optimum from this process's cache."""
+    return verify_u_star(
+        system,
+        objective,
+        programmed,
+        lambda: shared_true_optimum(cfg, system, objective),
+        settings,
+        cfg.seed,
+    )
 
 
 def clear() -> None:

@@ -16,13 +16,14 @@ from omegaconf import DictConfig, OmegaConf
 
 from ssprog import figures, resume
 from ssprog.config.validate import Validated, validate
-from ssprog.optimum_cache import shared_true_optimum
+from ssprog.models.contract import TrainingSetup
+from ssprog.optimum_cache import verify_job
 from ssprog.recorder import RunRecorder, programming_report
 from ssprog.stages.data import PreparedData, prepare_data
 from ssprog.stages.evaluate import evaluate_model
 from ssprog.stages.fit import Fitted, fit_model
-from ssprog.stages.program import ProgramSettings, program_model
-from ssprog.stages.verify import VerifySettings, check_premise, verify_u_star
+from ssprog.stages.program import Programmed, ProgramSettings, program_model
+from ssprog.stages.verify import Verified, VerifySettings, check_premise
 from ssprog.tracking import (
     ensure_experiment,
     job_params,
@@ -30,7 +31,6 @@ from ssprog.tracking import (
     reset_global_state,
     resolve_tracking_uri,
 )
-from ssprog.training.setup import TrainingSetup
 from ssprog.verification import NoSteadyState
 
 log = logging.getLogger("ssprog")
@@ -70,18 +70,10 @@ def _run_stages(
     vs = VerifySettings.from_mapping(cfg.program.verify)
     times: dict[str, float] = {}
     t0 = time.perf_counter()
-    try:  # the paper's premise, checked before any training: the true system settles from x0
-        check_premise(system, vs)
-    except NoSteadyState as err:
-        report = programming_report(
-            objective, system.x0, status=NO_STEADY_STATE, reason=str(err), premise=True
-        )
-        rec.programming(report, NO_STEADY_STATE)
-        raise
+    _premise(v, vs, rec)
     data = prepare_data(v.data_source, system, cfg.dataset.n_val, cfg.dataset.n_test, cfg.seed)
     rec.split(data)
     times["time_data_s"] = time.perf_counter() - t0
-
     t1 = time.perf_counter()
     fitted = _fit(cfg, v, data, rec, callbacks, resume_from)
     times["time_fit_s"] = time.perf_counter() - t1
@@ -89,47 +81,15 @@ def _run_stages(
         k: x for k, x in OmegaConf.to_container(cfg.model).items() if not k.startswith("_")
     }
     rec.model(fitted, data, model_kwargs, system, cfg.tracking.log_model)
-
     ev = evaluate_model(fitted.model, data)
     rec.metrics(ev.metrics)
     rec.metrics(ev.coverage)
     rec.figures(figures.evaluation_figures(system, data, ev, fitted.model))
-
     t2 = time.perf_counter()
-    try:
-        programmed = program_model(
-            fitted.model,
-            system,
-            objective,
-            ProgramSettings.from_mapping(cfg.program),
-            data.train.U,
-            on_metrics=rec.metrics,
-        )
-    except Exception as err:
-        rec.programming(
-            programming_report(objective, system.x0, status="refused", reason=str(err)), "refused"
-        )
-        raise
+    programmed = _program(cfg, v, fitted, data, rec)
     times["time_program_s"] = time.perf_counter() - t2
-    rec.programming(programming_report(objective, system.x0, programmed))
-    rec.programmed(programmed)
-
     t3 = time.perf_counter()
-    try:
-        verified = verify_u_star(
-            system,
-            objective,
-            programmed,
-            lambda: shared_true_optimum(cfg, system, objective),
-            vs,
-            cfg.seed,
-        )
-    except NoSteadyState as err:
-        report = programming_report(
-            objective, system.x0, programmed, status=NO_STEADY_STATE, reason=str(err)
-        )
-        rec.programming(report, NO_STEADY_STATE)
-        raise
+    verified = _verify(cfg, v, programmed, vs, rec)
     times["time_verify_s"] = time.perf_counter() - t3
     rec.programming(programming_report(objective, system.x0, programmed, verified))
     rec.verified(verified, programmed, {**times, "time_total_s": time.perf_counter() - t0})
@@ -143,6 +103,62 @@ def _run_stages(
         verified.regret,
     )
     return ev.test_error
+
+
+def _premise(v: Validated, settings: VerifySettings, rec: RunRecorder) -> None:
+    """The paper's premise, checked before any training: the true system settles from x0."""
+    try:
+        check_premise(v.system, settings)
+    except NoSteadyState as err:
+        report = programming_report(
+            v.objective, v.system.x0, status=NO_STEADY_STATE, reason=str(err), premise=True
+        )
+        rec.programming(report, NO_STEADY_STATE)
+        raise
+
+
+def _program(
+    cfg: DictConfig, v: Validated, fitted: Fitted, data: PreparedData, rec: RunRecorder
+) -> Programmed:
+    """The program stage; a refused model is recorded as such."""
+    try:
+        programmed = program_model(
+            fitted.model,
+            v.system,
+            v.objective,
+            ProgramSettings.from_mapping(cfg.program),
+            data.train.U,
+            on_metrics=rec.metrics,
+        )
+    except Exception as err:
+        rec.programming(
+            programming_report(v.objective, v.system.x0, status="refused", reason=str(err)),
+            "refused",
+        )
+        raise
+    rec.programming(programming_report(v.objective, v.system.x0, programmed))
+    rec.programmed(programmed)
+    return programmed
+
+
+def _verify(
+    cfg: DictConfig,
+    v: Validated,
+    programmed: Programmed,
+    settings: VerifySettings,
+    rec: RunRecorder,
+) -> Verified:
+    """The verification stage (the true optimum once per process); a true system that does not
+    settle at u* is recorded as such, never as a regret."""
+    system, objective = v.system, v.objective
+    try:
+        return verify_job(cfg, system, objective, programmed, settings)
+    except NoSteadyState as err:
+        report = programming_report(
+            objective, system.x0, programmed, status=NO_STEADY_STATE, reason=str(err)
+        )
+        rec.programming(report, NO_STEADY_STATE)
+        raise
 
 
 def _fit(

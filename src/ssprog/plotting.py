@@ -9,6 +9,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.axes import Axes  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
 
@@ -124,44 +125,9 @@ def error_by_input_figure(
     fig, ax = plt.subplots(figsize=(6.2, 4.8), constrained_layout=True)
     pct = 100 * errors
     if u_test.shape[1] == 1:
-        ax.scatter(u_test[:, 0], pct, c="C3", s=24, label="test trajectory")
-        ax.scatter(
-            u_test[outside, 0],
-            pct[outside],
-            s=90,
-            facecolors="none",
-            edgecolors="k",
-            label="input outside training hull",
-        )
-        for k, (u, label) in enumerate(((u_train, "training inputs"), (u_val, "validation"))):
-            ax.plot(u[:, 0], np.zeros(len(u)), "|", color=("k", "0.55")[k], ms=14, label=label)
-        ax.set(xlabel=input_names[0], ylabel="99-step relative error (%)")
+        _error_by_one_input(ax, u_test, pct, outside, u_train, u_val, input_names)
     else:
-        sc = ax.scatter(
-            u_test[:, 0],
-            u_test[:, 1],
-            c=pct,
-            cmap="magma_r",
-            s=60,
-            edgecolors="0.3",
-            linewidths=0.5,
-            vmin=0,
-            label="test trajectory",
-        )
-        ax.scatter(
-            u_test[outside, 0],
-            u_test[outside, 1],
-            s=170,
-            facecolors="none",
-            edgecolors="k",
-            linewidths=1.2,
-            label="outside training hull",
-        )
-        ax.plot(u_train[:, 0], u_train[:, 1], "kx", ms=6, label="training inputs")
-        if len(u_val):
-            ax.plot(u_val[:, 0], u_val[:, 1], "+", color="0.45", ms=8, label="validation")
-        fig.colorbar(sc, ax=ax, label="test 99-step relative error (%)")
-        ax.set(xlabel=input_names[0], ylabel=input_names[1])
+        _error_by_two_inputs(fig, ax, u_test, pct, outside, u_train, u_val, input_names)
     inside = errors[~outside].mean() if np.any(~outside) else np.nan
     beyond = errors[outside].mean() if np.any(outside) else np.nan
     ax.set_title(
@@ -170,4 +136,105 @@ def error_by_input_figure(
         fontsize=9,
     )
     ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=4, frameon=False)
+    return fig
+
+
+def _error_by_one_input(
+    ax: Axes,
+    u_test: np.ndarray,
+    pct: np.ndarray,
+    outside: np.ndarray,
+    u_train: np.ndarray,
+    u_val: np.ndarray,
+    input_names: Sequence[str],
+) -> None:
+    """`error_by_input_figure`'s panel for one input: error (%) against the input."""
+    ax.scatter(u_test[:, 0], pct, c="C3", s=24, label="test trajectory")
+    ax.scatter(
+        u_test[outside, 0],
+        pct[outside],
+        s=90,
+        facecolors="none",
+        edgecolors="k",
+        label="input outside training hull",
+    )
+    for k, (u, label) in enumerate(((u_train, "training inputs"), (u_val, "validation"))):
+        ax.plot(u[:, 0], np.zeros(len(u)), "|", color=("k", "0.55")[k], ms=14, label=label)
+    ax.set(xlabel=input_names[0], ylabel="99-step relative error (%)")
+
+
+def _error_by_two_inputs(
+    fig: Figure,
+    ax: Axes,
+    u_test: np.ndarray,
+    pct: np.ndarray,
+    outside: np.ndarray,
+    u_train: np.ndarray,
+    u_val: np.ndarray,
+    input_names: Sequence[str],
+) -> None:
+    """`error_by_input_figure`'s panel for several inputs: error (%) as colour over u0, u1."""
+    sc = ax.scatter(
+        u_test[:, 0],
+        u_test[:, 1],
+        c=pct,
+        cmap="magma_r",
+        s=60,
+        edgecolors="0.3",
+        linewidths=0.5,
+        vmin=0,
+        label="test trajectory",
+    )
+    ax.scatter(
+        u_test[outside, 0],
+        u_test[outside, 1],
+        s=170,
+        facecolors="none",
+        edgecolors="k",
+        linewidths=1.2,
+        label="outside training hull",
+    )
+    ax.plot(u_train[:, 0], u_train[:, 1], "kx", ms=6, label="training inputs")
+    if len(u_val):
+        ax.plot(u_val[:, 0], u_val[:, 1], "+", color="0.45", ms=8, label="validation")
+    fig.colorbar(sc, ax=ax, label="test 99-step relative error (%)")
+    ax.set(xlabel=input_names[0], ylabel=input_names[1])
+
+
+def ensemble_landscape_figure(
+    grid_u: np.ndarray,
+    mean_j: np.ndarray,
+    std_j: np.ndarray,
+    member_u: np.ndarray,
+    u_star: np.ndarray,
+    u_opt: np.ndarray,
+    input_names: Sequence[str],
+    label: str,
+) -> Figure:
+    """An ensemble's predicted steady-state objective over the first two inputs: the members'
+    mean and their spread (std), with every member's own u*, the robust u* and the true
+    optimum."""
+    n = int(round(np.sqrt(len(grid_u))))
+    fig, axes = plt.subplots(1, 2, figsize=(10.5, 4.2), constrained_layout=True, sharey=True)
+    shape = (n, n)
+    for ax, values, title, cmap in (
+        (axes[0], mean_j, f"predicted {label}: members' mean", "viridis"),
+        (axes[1], std_j, f"predicted {label}: members' std", "magma"),
+    ):
+        cs = ax.contourf(
+            grid_u[:, 0].reshape(shape),
+            grid_u[:, 1].reshape(shape),
+            values.reshape(shape),
+            levels=30,
+            cmap=cmap,
+        )
+        fig.colorbar(cs, ax=ax)
+        ax.plot(
+            member_u[:, 0], member_u[:, 1], "o", color="w", mec="k", ms=6, label="members' own u*"
+        )
+        ax.plot(*u_opt[:2], "w*", ms=16, mec="k", label="true optimum")
+        ax.plot(*u_star[:2], "rX", ms=11, mec="k", label="robust u*")
+        ax.set(xlabel=input_names[0], title=title)
+    axes[0].set_ylabel(input_names[1])
+    axes[0].legend(loc="best", fontsize=8, framealpha=0.7)
     return fig

@@ -8,10 +8,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares, minimize
 
+from ssprog.equilibria import attracting_equilibria
 from ssprog.programming.objectives import Objective
 from ssprog.simulate import SteadyStateResult, simulate_to_steady_state
 from ssprog.systems.base import System
-from ssprog.systems.equilibria import attracting_equilibria
 
 
 class NoSteadyState(RuntimeError):

@@ -4,19 +4,32 @@ and in a sweep they would surface only when the bad job is reached)."""
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import itertools
+import os
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
-from hydra import compose, initialize_config_dir
+from hydra import compose, version
+from hydra._internal.hydra import Hydra
+from hydra._internal.utils import create_config_search_path
+from hydra.core.config_search_path import SearchPathQuery
 from hydra.core.global_hydra import GlobalHydra
 from hydra.core.override_parser.overrides_parser import OverridesParser
 from hydra.errors import MissingConfigException
+from hydra.initialize import get_gh_backup, restore_gh_from_backup
 from omegaconf import DictConfig, OmegaConf
 
 MULTIRUN_FLAGS = ("-m", "--multirun")
+CONFIG_DIR_FLAGS = ("--config-dir", "-cd")
 MAX_CHECKED_JOBS = 256
+
+ConfDirs = Path | Sequence[Path]  # the package's tree, then any folders added with --config-dir
+
+
+def _dirs(conf_dir: ConfDirs) -> list[Path]:
+    return [Path(conf_dir)] if isinstance(conf_dir, str | os.PathLike) else list(conf_dir)
 
 
 def one_line(err: BaseException) -> str:
@@ -58,14 +71,16 @@ def job_overrides(
     return [fixed + list(c) for c in combos]
 
 
-def split_values(job: Sequence[str], conf_dir: Path) -> tuple[tuple[str, ...], list[tuple]]:
+def split_values(job: Sequence[str], conf_dir: ConfDirs) -> tuple[tuple[str, ...], list[tuple]]:
     """A job's overrides as (those that shape the config tree: config-group choices, ``+`` /
-    ``~`` / ``++``, packages, ``hydra.*``) and the plain ``key=value`` assignments after them."""
+    ``~`` / ``++``, packages, ``hydra.*``) and the plain ``key=value`` assignments after them.
+    ``conf_dir`` is the config folder, or the folders searched (a group in any of them)."""
+    dirs = _dirs(conf_dir)
     shaping: list[str] = []
     values: list[tuple] = []
     for ov in OverridesParser.create().parse_overrides(list(job)):
         key = ov.key_or_group
-        group = key.startswith("hydra") or (conf_dir / key.replace(".", "/")).is_dir()
+        group = key.startswith("hydra") or any((d / key.replace(".", "/")).is_dir() for d in dirs)
         plain = not (
             ov.is_add() or ov.is_delete() or ov.is_force_add() or group or ov.package is not None
         )
@@ -77,7 +92,7 @@ def split_values(job: Sequence[str], conf_dir: Path) -> tuple[tuple[str, ...], l
 
 
 def compose_jobs(
-    jobs: Sequence[Sequence[str]], conf_dir: Path, config_name: str = "config"
+    jobs: Sequence[Sequence[str]], conf_dir: ConfDirs, config_name: str = "config"
 ) -> Iterator[DictConfig]:
     """The composed config of each job (inside an initialised Hydra). Sweeps share work: the
     tree is composed once per distinct set of shaping overrides and the plain ``key=value``
@@ -101,9 +116,55 @@ def compose_jobs(
         yield cfg
 
 
+def config_dir_option(argv: Sequence[str]) -> tuple[list[str], str | None]:
+    """``argv`` without Hydra's ``--config-dir DIR`` / ``-cd DIR`` (also ``--config-dir=DIR``),
+    and that DIR (the last one given, as Hydra takes it; None if absent). A flag without a
+    value is left in ``argv``, for Hydra to report."""
+    rest: list[str] = []
+    found: str | None = None
+    i = 0
+    while i < len(argv):
+        arg = argv[i]
+        flag, eq, value = arg.partition("=")
+        if flag in CONFIG_DIR_FLAGS and (eq or i + 1 < len(argv)):
+            found = value if eq else argv[i + 1]
+            i += 1 if eq else 2
+            continue
+        rest.append(arg)
+        i += 1
+    return rest, found
+
+
+@contextlib.contextmanager
+def initialize_search_path(conf_dir: Path, extra_dir: str | None = None) -> Iterator[None]:
+    """Hydra initialised with the search path the apps get: ``conf_dir`` as the primary config
+    folder and ``extra_dir`` added behind it as ``--config-dir`` adds it (so the package's own
+    files win, and new files or groups in ``extra_dir`` are found). Like
+    ``initialize_config_dir``: Hydra must not be initialised yet, and the previous state is
+    restored on exit."""
+    backup = get_gh_backup()
+    version.setbase("1.3")  # as the apps' hydra.main(version_base="1.3")
+    try:
+        search_path = create_config_search_path(str(conf_dir))
+        if extra_dir is not None:
+            search_path.prepend(  # exactly what hydra.main does with --config-dir
+                provider="command-line",
+                path=f"file://{os.path.abspath(extra_dir)}",
+                anchor=SearchPathQuery(provider="schema"),
+            )
+        Hydra.create_main_hydra2(task_name="app", config_search_path=search_path)
+        yield
+    finally:
+        restore_gh_from_backup(backup)
+
+
 def first_error(argv: Sequence[str], conf_dir: Path, config_name: str = "config") -> str | None:
     """The first problem of the jobs ``argv`` would launch, as one line; None if all compose
-    and validate. Command lines with Hydra flags other than ``-m`` are left to Hydra."""
+    and validate. ``--config-dir DIR`` / ``-cd DIR`` adds DIR to the search path as Hydra does;
+    command lines with other Hydra flags than these and ``-m`` are left to Hydra."""
+    argv, extra_dir = config_dir_option(argv)
+    if extra_dir is not None and not os.path.isdir(extra_dir):
+        return f"--config-dir: {os.path.abspath(extra_dir)!r} is not a directory"
     args = [a for a in argv if a not in MULTIRUN_FLAGS]
     if any(a.startswith("-") for a in args):
         return None
@@ -113,20 +174,21 @@ def first_error(argv: Sequence[str], conf_dir: Path, config_name: str = "config"
     except Exception as err:  # override syntax
         return one_line(err)
     where = [f"job {i} ({' '.join(job)}): " if len(jobs) > 1 else "" for i, job in enumerate(jobs)]
+    dirs = [Path(conf_dir)] + ([Path(os.path.abspath(extra_dir))] if extra_dir else [])
     cfgs = []
     GlobalHydra.instance().clear()
-    with initialize_config_dir(config_dir=str(conf_dir), version_base="1.3"):
-        composed = compose_jobs(jobs, conf_dir, config_name)
+    with initialize_search_path(Path(conf_dir), extra_dir):
+        composed = compose_jobs(jobs, dirs, config_name)
         for prefix in where:
             try:
                 cfgs.append(next(composed))
             except Exception as err:
                 return f"{prefix}{one_line(err)}"
-    from ssprog.config.validate import ConfigError, validate  # imports torch: only now
+    from ssprog.config.validate import ConfigError, precheck  # imports torch: only now
 
     for prefix, cfg in zip(where, cfgs, strict=True):
         try:
-            validate(cfg)
+            precheck(cfg)  # kept for the job: validated once
         except ConfigError as err:
             return f"{prefix}{one_line(err)}"
     return None

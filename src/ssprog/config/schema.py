@@ -1,5 +1,6 @@
-"""Typed schemas for every config group. Each yaml in ``conf/`` extends one of these through its
-defaults list, so a misspelled key or a wrong type fails at composition, naming the key."""
+"""Typed schemas for every config group. Each yaml in ``ssprog/conf/`` extends one of these
+through its defaults list, so a misspelled key or a wrong type fails at composition, naming
+the key."""
 
 from __future__ import annotations
 

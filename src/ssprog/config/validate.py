@@ -168,34 +168,36 @@ def _loaded(data: TrajectoryData, system: System, seed: int) -> TrajectoryData:
     return data
 
 
+def _read_measured(cfg: DictConfig, system: System) -> Callable[..., TrajectoryData]:
+    """Measured data: the file is read and checked before any work, once."""
+    from ssprog.data.measured import DataFileError, read_trajectories_csv
+
+    d, gen = cfg.dataset, cfg.dataset.generator
+    try:
+        data = read_trajectories_csv(system, **{k: v for k, v in gen.items() if k != "_target_"})
+    except DataFileError as err:
+        raise ConfigError(f"dataset.generator.path: {err}") from err
+    _require(
+        data.n_trajectories - d.n_val - d.n_test >= 1,
+        "dataset.n_test",
+        f"n_val={d.n_val} + n_test={d.n_test} leave no training trajectory out of "
+        f"the {data.n_trajectories} in {gen.path}",
+    )
+    if "horizon" in cfg.model:
+        _require(
+            cfg.model.horizon <= data.n_steps,
+            "model.horizon",
+            f"{cfg.model.horizon} is longer than the trajectories in {gen.path} "
+            f"({data.n_steps} transitions)",
+        )
+    return functools.partial(_loaded, data)
+
+
 def _check_data(cfg: DictConfig, system: System) -> Callable[..., TrajectoryData]:
     """Check the dataset group; return its data source (a measured file is read here)."""
     d = cfg.dataset
     gen = d.generator
-    source = None
-    if "path" in gen:  # measured data: the file is read and checked before any work
-        from ssprog.data.measured import DataFileError, read_trajectories_csv
-
-        try:
-            data = read_trajectories_csv(
-                system, **{k: v for k, v in gen.items() if k != "_target_"}
-            )
-        except DataFileError as err:
-            raise ConfigError(f"dataset.generator.path: {err}") from err
-        source = functools.partial(_loaded, data)
-        _require(
-            data.n_trajectories - d.n_val - d.n_test >= 1,
-            "dataset.n_test",
-            f"n_val={d.n_val} + n_test={d.n_test} leave no training trajectory out of "
-            f"the {data.n_trajectories} in {gen.path}",
-        )
-        if "horizon" in cfg.model:
-            _require(
-                cfg.model.horizon <= data.n_steps,
-                "model.horizon",
-                f"{cfg.model.horizon} is longer than the trajectories in {gen.path} "
-                f"({data.n_steps} transitions)",
-            )
+    source = _read_measured(cfg, system) if "path" in gen else None
     if "n_trajectories" in gen:
         _require(
             gen.n_trajectories >= 1,

@@ -15,8 +15,8 @@ from ssprog.models.dictionaries import build_features
 from ssprog.models.koopman import MIXED_FORMS, KoopmanModel, mixed_features
 
 if TYPE_CHECKING:
+    from ssprog.models.contract import TrainingSetup
     from ssprog.systems.base import System
-    from ssprog.training.setup import TrainingSetup
 
 EXPLICIT_FORMS = ("none", "sep_ux")  # steady state (I - A(u))^-1 Ku psi_u, A not state-dependent
 DEFAULT_STABILITY_WEIGHT = 10.0  # sep_ux without it diverged on the IFFL at lr 1e-2
@@ -59,6 +59,38 @@ def input_box(v: torch.Tensor) -> torch.Tensor:
     lo, hi = flat.amin(0), flat.amax(0)
     corners = torch.cartesian_prod(*[torch.stack([a, b]) for a, b in zip(lo, hi, strict=True)])
     return torch.cat([v[:, 0], corners.reshape(-1, v.shape[-1])])
+
+
+def _checked_options(
+    mixed: str,
+    horizon: int,
+    stability_weight: float | None,
+    stability_penalty: str,
+    rest_weight: float,
+) -> float:
+    """Validate `DeepKoopman`'s form options; the stability weight (None: auto) to use."""
+    if mixed not in MIXED_FORMS:
+        raise ValueError(f"model.mixed: unknown form {mixed!r} (known: {MIXED_FORMS})")
+    if horizon < 1:
+        raise ValueError(f"model.horizon must be >= 1, got {horizon}")
+    if stability_weight is None:  # auto: the penalty is what keeps sep_ux stable
+        stability_weight = DEFAULT_STABILITY_WEIGHT if mixed == "sep_ux" else 0.0
+    if stability_weight > 0 and mixed not in EXPLICIT_FORMS:
+        raise ValueError(
+            f"model.stability_weight: only for model.mixed in "
+            f"{EXPLICIT_FORMS}, whose transition does not depend on the state"
+        )
+    if rest_weight < 0 or (rest_weight > 0 and mixed not in EXPLICIT_FORMS):
+        raise ValueError(
+            f"model.rest_weight: >= 0, and > 0 only for model.mixed in "
+            f"{EXPLICIT_FORMS} (explicit steady states), got {rest_weight} "
+            f"with {mixed!r}"
+        )
+    if stability_penalty not in ("squared", "linear"):
+        raise ValueError(
+            f"model.stability_penalty: 'squared' or 'linear', got {stability_penalty!r}"
+        )
+    return stability_weight
 
 
 class DeepKoopman(nn.Module):
@@ -117,50 +149,68 @@ class DeepKoopman(nn.Module):
         u_observables: Sequence[Mapping] = (),
     ) -> None:
         super().__init__()
-        if mixed not in MIXED_FORMS:
-            raise ValueError(f"model.mixed: unknown form {mixed!r} (known: {MIXED_FORMS})")
-        if horizon < 1:
-            raise ValueError(f"model.horizon must be >= 1, got {horizon}")
+        stability_weight = _checked_options(
+            mixed, horizon, stability_weight, stability_penalty, rest_weight
+        )
         self.n_states, self.n_inputs = n_states, n_inputs
         self.mixed, self.horizon = mixed, horizon
         self.multistep_weight, self.lambda1, self.lambda2 = multistep_weight, lambda1, lambda2
-        if stability_weight is None:  # auto: the penalty is what keeps sep_ux stable
-            stability_weight = DEFAULT_STABILITY_WEIGHT if mixed == "sep_ux" else 0.0
-        if stability_weight > 0 and mixed not in EXPLICIT_FORMS:
-            raise ValueError(
-                f"model.stability_weight: only for model.mixed in "
-                f"{EXPLICIT_FORMS}, whose transition does not depend on the state"
-            )
-        if rest_weight < 0 or (rest_weight > 0 and mixed not in EXPLICIT_FORMS):
-            raise ValueError(
-                f"model.rest_weight: >= 0, and > 0 only for model.mixed in "
-                f"{EXPLICIT_FORMS} (explicit steady states), got {rest_weight} "
-                f"with {mixed!r}"
-            )
-        if stability_penalty not in ("squared", "linear"):
-            raise ValueError(
-                f"model.stability_penalty: 'squared' or 'linear', got {stability_penalty!r}"
-            )
         self.stability_weight, self.stability_radius = stability_weight, stability_radius
         self.stability_penalty = stability_penalty
         self.rest_weight, self.rest_tol = rest_weight, rest_tol
         self.input_constant = input_constant
+        self._build_observables(
+            n_lift_x, n_lift_u, width, depth, activation, x_observables, u_observables
+        )
+        self.Kx = nn.Parameter(torch.eye(self.nl) * 0.9 + 0.01 * torch.randn(self.nl, self.nl))
+        self.Ku = nn.Parameter(0.01 * torch.randn(self.nl, self.ml))
+        self._build_mixed(mixed, n_lift_xu, mixed_inputs, width, depth, activation)
+        self.conserve = conserve
+        if conserve:  # filled by set_conserved (saved with the weights); float64 always, so
+            # that the float64 `to_koopman` copy conserves the totals to round-off
+            self.register_buffer(
+                "conserved_projector", torch.zeros(self.nl, self.nl, dtype=torch.float64)
+            )
+
+    def _build_observables(
+        self,
+        n_lift_x: int,
+        n_lift_u: int,
+        width: int,
+        depth: int,
+        activation: str,
+        x_observables: Sequence[Mapping],
+        u_observables: Sequence[Mapping],
+    ) -> None:
+        """Create the lifting networks and fixed dictionaries; set the lifted sizes nl, ml."""
+        n_states, n_inputs = self.n_states, self.n_inputs
         self.phi_x = dense(n_states, n_lift_x, width, depth, activation) if n_lift_x else None
         self.phi_u = dense(n_inputs, n_lift_u, width, depth, activation) if n_lift_u else None
         self.dictionary = build_features(list(x_observables), n_states, "model.x_observables")
         self.u_dictionary = build_features(list(u_observables), n_inputs, "model.u_observables")
         self.nl = n_states + self.dictionary.n_features + n_lift_x
-        self.ml = n_inputs + self.u_dictionary.n_features + n_lift_u + int(input_constant)
+        self.ml = n_inputs + self.u_dictionary.n_features + n_lift_u + int(self.input_constant)
         if len(self.dictionary.parts) or len(self.u_dictionary.parts):  # set by fit_observables
             self.register_buffer("observables_fitted", torch.tensor(False))
-        self.Kx = nn.Parameter(torch.eye(self.nl) * 0.9 + 0.01 * torch.randn(self.nl, self.nl))
-        self.Ku = nn.Parameter(0.01 * torch.randn(self.nl, self.ml))
+
+    def _build_mixed(
+        self,
+        mixed: str,
+        n_lift_xu: int,
+        mixed_inputs: int | None,
+        width: int,
+        depth: int,
+        activation: str,
+    ) -> None:
+        """Create the mixed term's block Kxu (zero: training starts additive) and phi_xu."""
         self.phi_xu, self.mixed_inputs = None, None
         if mixed == "none":
             self.Kxu = None
         else:
             if mixed == "full":
-                self.phi_xu = dense(n_states + n_inputs, n_lift_xu, width, depth, activation)
+                self.phi_xu = dense(
+                    self.n_states + self.n_inputs, n_lift_xu, width, depth, activation
+                )
                 n_mixed = n_lift_xu
             else:
                 k = self.ml if mixed_inputs is None else mixed_inputs
@@ -169,12 +219,6 @@ class DeepKoopman(nn.Module):
                 self.mixed_inputs = k
                 n_mixed = self.nl * k
             self.Kxu = nn.Parameter(torch.zeros(self.nl, n_mixed))
-        self.conserve = conserve
-        if conserve:  # filled by set_conserved (saved with the weights); float64 always, so
-            # that the float64 `to_koopman` copy conserves the totals to round-off
-            self.register_buffer(
-                "conserved_projector", torch.zeros(self.nl, self.nl, dtype=torch.float64)
-            )
 
     def set_conserved(self, rows: torch.Tensor | np.ndarray) -> None:
         """Conserve the totals ``rows @ z`` (rows (r, n) on the scaled state) exactly."""

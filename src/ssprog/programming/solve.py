@@ -96,7 +96,26 @@ def solve_program(
                 vals = np.where(np.all(g.reshape(len(U), -1) >= 0, axis=1), vals, np.inf)
         return vals
 
-    cons = [
+    cons = _constraint_dicts(constraints)
+    starts = start_points(bounds, batch_loss, n_grid, n_best, corners, centre)
+    records = [_solve_from(u0, loss, lo, hi, constraints, cons, maxiter, ftol) for u0 in starts]
+    best = _best_start(records, constraints)
+    u_star = np.array(best["u"])
+    with torch.no_grad():
+        x_pred = steady_state(torch.as_tensor(u_star)).numpy()
+    active = _active_bounds(u_star, lo, hi)
+    return ProgramResult(
+        u_star=u_star,
+        x_pred=x_pred,
+        j_pred=float(objective.value(x_pred)),
+        active_bounds=active,
+        starts=records,
+    )
+
+
+def _constraint_dicts(constraints: Sequence[Constraint]) -> list[dict]:
+    """SLSQP's inequality constraints, with exact Jacobians, for the g(u) >= 0 functions."""
+    return [
         {
             "type": "ineq",
             "fun": (lambda u, c=c: np.atleast_1d(_value_and_grad(c, u)[0])),
@@ -104,46 +123,56 @@ def solve_program(
         }
         for c in constraints
     ]
-    starts = start_points(bounds, batch_loss, n_grid, n_best, corners, centre)
-    records = []
-    for u0 in starts:
-        try:
-            res = minimize(
-                lambda u: _value_and_grad(loss, u),
-                u0,
-                jac=True,
-                method="SLSQP",
-                bounds=list(zip(lo, hi, strict=True)),
-                constraints=cons,
-                options={"maxiter": maxiter, "ftol": ftol},
-            )
-            u = np.clip(res.x, lo, hi)
-            feasible = all(
-                np.all(np.atleast_1d(_value_and_grad(c, u)[0]) >= -1e-8) for c in constraints
-            )
-            records.append(
-                {
-                    "u0": u0.tolist(),
-                    "u": u.tolist(),
-                    "loss": float(res.fun),
-                    "success": bool(res.success),
-                    "feasible": feasible,
-                    "message": str(res.message),
-                    "nit": int(res.nit),
-                }
-            )
-        except (RuntimeError, ValueError, np.linalg.LinAlgError) as err:
-            records.append(
-                {
-                    "u0": u0.tolist(),
-                    "u": None,
-                    "loss": float("inf"),
-                    "success": False,
-                    "feasible": False,
-                    "message": str(err),
-                    "nit": 0,
-                }
-            )
+
+
+def _solve_from(
+    u0: np.ndarray,
+    loss: Callable[[torch.Tensor], torch.Tensor],
+    lo: np.ndarray,
+    hi: np.ndarray,
+    constraints: Sequence[Constraint],
+    cons: list[dict],
+    maxiter: int,
+    ftol: float,
+) -> dict:
+    """One SLSQP run from ``u0``: its record (``u`` None where the run raised)."""
+    try:
+        res = minimize(
+            lambda u: _value_and_grad(loss, u),
+            u0,
+            jac=True,
+            method="SLSQP",
+            bounds=list(zip(lo, hi, strict=True)),
+            constraints=cons,
+            options={"maxiter": maxiter, "ftol": ftol},
+        )
+        u = np.clip(res.x, lo, hi)
+        feasible = all(
+            np.all(np.atleast_1d(_value_and_grad(c, u)[0]) >= -1e-8) for c in constraints
+        )
+        return {
+            "u0": u0.tolist(),
+            "u": u.tolist(),
+            "loss": float(res.fun),
+            "success": bool(res.success),
+            "feasible": feasible,
+            "message": str(res.message),
+            "nit": int(res.nit),
+        }
+    except (RuntimeError, ValueError, np.linalg.LinAlgError) as err:
+        return {
+            "u0": u0.tolist(),
+            "u": None,
+            "loss": float("inf"),
+            "success": False,
+            "feasible": False,
+            "message": str(err),
+            "nit": 0,
+        }
+
+
+def _best_start(records: list[dict], constraints: Sequence[Constraint]) -> dict:
+    """The feasible finite record of least loss; raises where no start gave one."""
     ok = [r for r in records if r["u"] is not None and r["feasible"] and np.isfinite(r["loss"])]
     if not ok and constraints and not any(r["feasible"] for r in records):
         raise AssumptionViolation(
@@ -157,20 +186,14 @@ def solve_program(
             "steady-state program failed from every start: "
             + "; ".join(sorted({r["message"] for r in records}))
         )
-    best = min(ok, key=lambda r: r["loss"])
-    u_star = np.array(best["u"])
-    with torch.no_grad():
-        x_pred = steady_state(torch.as_tensor(u_star)).numpy()
+    return min(ok, key=lambda r: r["loss"])
+
+
+def _active_bounds(u_star: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> list[str]:
+    """``u{j}=low`` / ``u{j}=high`` for each input within 1e-6 of the box's span of a bound."""
     span = np.maximum(hi - lo, 1e-12)
-    active = [
+    return [
         f"u{j}={'low' if u_star[j] - lo[j] < 1e-6 * span[j] else 'high'}"
         for j in range(len(u_star))
         if min(u_star[j] - lo[j], hi[j] - u_star[j]) < 1e-6 * span[j]
     ]
-    return ProgramResult(
-        u_star=u_star,
-        x_pred=x_pred,
-        j_pred=float(objective.value(x_pred)),
-        active_bounds=active,
-        starts=records,
-    )

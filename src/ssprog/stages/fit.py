@@ -7,11 +7,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from ssprog.models.contract import Estimator
+from ssprog.models.contract import Estimator, TrainingSetup
 from ssprog.models.koopman import KoopmanModel
 from ssprog.stages.data import PreparedData
 from ssprog.systems.base import System
-from ssprog.training.setup import TrainingSetup
 
 MetricsHook = Callable[[dict[str, float]], None]
 

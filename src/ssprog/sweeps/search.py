@@ -1,6 +1,6 @@
 """``ssprog-search search=NAME [job overrides]``: an Optuna study over job overrides.
 
-The search space is declared in ``conf/search/NAME.yaml`` (`SearchConfig`). Every trial is one
+The search space is declared in ``ssprog/conf/search/NAME.yaml`` (`SearchConfig`). Each trial is one
 ``run_job`` nested as a child of the study's MLflow parent run; its objective is a metric the
 job logged (default: the final validation multi-step error). The study lives in an RDB storage
 (default sqlite:///<cwd>/optuna.db), so rerunning the same command resumes it: finished trials
@@ -33,7 +33,7 @@ from omegaconf import DictConfig, OmegaConf
 from optuna.storages import RDBStorage, RetryHeartbeatStaleTrialCallback
 from optuna.trial import TrialState
 
-from ssprog.cli import CONF_DIR
+from ssprog.conf import CONF_PATH
 from ssprog.config.validate import ConfigError, validate
 from ssprog.sweeps import tags as T
 from ssprog.sweeps.parent import reopen, start_parent
@@ -207,36 +207,53 @@ def _objective(
             T.TRIAL: str(trial.number),
             "optuna.study": trial.study.study_name,
         }
-        try:
-            run_job(cfg, tags=tags, callbacks=callbacks)
-        except optuna.TrialPruned:
-            _mark_last_run(client, trial, "PRUNED")
-            raise
-        except KeyboardInterrupt:
-            trial.set_user_attr("interrupted", True)
-            raise
-        except SystemExit as err:  # Lightning turns Ctrl-C during fit into exit(1)
-            trial.set_user_attr("interrupted", True)
-            _mark_last_run(client, trial, "INTERRUPTED")
-            raise KeyboardInterrupt(f"interrupted during training (exit {err.code})") from err
-        except (ConfigError, ConnectionError):
-            raise
-        except Exception as err:
-            trial.set_user_attr("job_failed", f"{type(err).__name__}: {err}"[:500])
-            raise TrialFailed(f"trial {trial.number}: {type(err).__name__}: {err}") from err
-        run = mlflow.last_active_run()
-        assert run is not None and run.data.tags.get(T.TRIAL) == str(trial.number)
-        trial.set_user_attr("mlflow_run_id", run.info.run_id)
-        value = run.data.metrics.get(search.metric)
-        if value is None or not math.isfinite(value):
-            trial.set_user_attr("job_failed", f"metric {search.metric!r} not logged")
-            raise TrialFailed(
-                f"trial {trial.number}: metric {search.metric!r} not logged "
-                f"(or not finite) in run {run.info.run_id}"
-            )
-        return float(value)
+        _run_trial(run_job, trial, cfg, tags, callbacks, client)
+        return _trial_metric(trial, search)
 
     return objective
+
+
+def _run_trial(
+    run_job: Callable[..., Any],
+    trial: optuna.Trial,
+    cfg: DictConfig,
+    tags: dict[str, str],
+    callbacks: list,
+    client: MlflowClient,
+) -> None:
+    """Run one trial's job, recording a prune, an interruption or a failure on the trial."""
+    try:
+        run_job(cfg, tags=tags, callbacks=callbacks)
+    except optuna.TrialPruned:
+        _mark_last_run(client, trial, "PRUNED")
+        raise
+    except KeyboardInterrupt:
+        trial.set_user_attr("interrupted", True)
+        raise
+    except SystemExit as err:  # Lightning turns Ctrl-C during fit into exit(1)
+        trial.set_user_attr("interrupted", True)
+        _mark_last_run(client, trial, "INTERRUPTED")
+        raise KeyboardInterrupt(f"interrupted during training (exit {err.code})") from err
+    except (ConfigError, ConnectionError):
+        raise
+    except Exception as err:
+        trial.set_user_attr("job_failed", f"{type(err).__name__}: {err}"[:500])
+        raise TrialFailed(f"trial {trial.number}: {type(err).__name__}: {err}") from err
+
+
+def _trial_metric(trial: optuna.Trial, search: DictConfig) -> float:
+    """The searched metric of the trial's just-finished MLflow run (TrialFailed if missing)."""
+    run = mlflow.last_active_run()
+    assert run is not None and run.data.tags.get(T.TRIAL) == str(trial.number)
+    trial.set_user_attr("mlflow_run_id", run.info.run_id)
+    value = run.data.metrics.get(search.metric)
+    if value is None or not math.isfinite(value):
+        trial.set_user_attr("job_failed", f"metric {search.metric!r} not logged")
+        raise TrialFailed(
+            f"trial {trial.number}: metric {search.metric!r} not logged "
+            f"(or not finite) in run {run.info.run_id}"
+        )
+    return float(value)
 
 
 def _mark_last_run(client: MlflowClient, trial: optuna.Trial, state: str) -> None:
@@ -336,14 +353,14 @@ def _is_search_override(o: str) -> bool:
     return o.lstrip("+~").split("=")[0].split(".")[0] == "search"
 
 
-@hydra.main(version_base="1.3", config_path=str(CONF_DIR), config_name="config")
+@hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")
 def _app(cfg: DictConfig) -> None:
     logging.getLogger("lightning.pytorch").propagate = False  # it has its own handler
     warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
     if cfg.search is None:
         print(
             "ssprog-search: error: search: choose a search space, e.g. "
-            "search=deepdmd_small (conf/search/*.yaml)",
+            "search=deepdmd_small (ssprog/conf/search/*.yaml)",
             file=sys.stderr,
         )
         raise SystemExit(2)

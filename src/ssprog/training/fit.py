@@ -117,6 +117,15 @@ def fit_deepdmd(
         callbacks.append(
             EarlyStopping(monitor=MONITOR, mode="min", patience=patience, check_finite=False)
         )
+    trainer = _trainer(trainer_cfg, logger, callbacks)
+    _fit_reraising_interrupts(trainer, seen, lit, datamodule, resume_from)
+    best = _load_best(ckpt, lit)
+    net.cpu()
+    return _fit_facts(ckpt, last, trainer, best, patience)
+
+
+def _trainer(trainer_cfg: Mapping[str, Any], logger: Any, callbacks: list) -> L.Trainer:
+    """The Lightning Trainer, with the options ``trainer_cfg`` sets (None: Lightning's)."""
     keys = (
         "max_epochs",
         "max_time",
@@ -129,21 +138,30 @@ def fit_deepdmd(
         "deterministic",
     )
     kwargs = {k: trainer_cfg[k] for k in keys if trainer_cfg.get(k) is not None}
-    trainer = L.Trainer(
+    return L.Trainer(
         logger=logger if logger is not None else False,
         callbacks=callbacks,
         enable_model_summary=False,
         num_sanity_val_steps=0,
         **kwargs,
     )
-    _fit_reraising_interrupts(trainer, seen, lit, datamodule, resume_from)
+
+
+def _load_best(ckpt: ModelCheckpoint, lit: L.LightningModule) -> str:
+    """Load the best checkpoint's weights into ``lit``; its path ("" where there is none)."""
     best = ckpt.best_model_path
     if best and not Path(best).is_file():  # resumed: the path from the old run's directory
         best = ""
     if best:
         state = torch.load(best, map_location="cpu", weights_only=True)["state_dict"]
         lit.load_state_dict(state)
-    net.cpu()
+    return best
+
+
+def _fit_facts(
+    ckpt: ModelCheckpoint, last: ModelCheckpoint, trainer: L.Trainer, best: str, patience: Any
+) -> dict[str, Any]:
+    """`fit_deepdmd`'s facts about the fit; TrainingDiverged if no epoch validated finite."""
     score = ckpt.best_model_score
     if score is not None and not torch.isfinite(score):  # validated, never finite
         raise TrainingDiverged(

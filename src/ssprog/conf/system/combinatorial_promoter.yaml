@@ -30,13 +30,9 @@ params:
   delta: 0.1
 input_low: [0.01, 0.01]
 input_high: [1.0, 1.0]
-# Sample step 25 time units: the slowest mode on the class (repressor build-up) has time
-# constants from ~250 (u = (1, 1)) to ~2e4 (u = (0.01, 0.01)) time units; 1000 samples span
-# 25000 time units, so the ramp-input data spend most of their samples at rest and the slow
-# modes are 0.9-0.999 per step instead of 0.98-0.9998 (dt = 5; see experiments/paper/README.md
-# for the measured comparison).
+# sample step long enough for the slow repressor mode; measured: see experiments/paper/README.md
 dt: 25.0
-# RK4 stability: the fastest class eigenvalue reaches ~-29 (x1 ~ 150), so h <= 0.1 (50 per dt).
+# RK4 step limit for the stiff class modes; measured: see experiments/paper/README.md
 max_step: 0.1
 # free activator, repressor, promoter DNA and RNAP at 1, all complexes and product at 0
 x0: [1.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0]

@@ -10,13 +10,12 @@ defaults:
   - program: maximize
   - tracking: sqlite
   - experiment: null
-  - search: null  # ssprog-search only: an Optuna search space from conf/search/
+  - search: null  # ssprog-search only: an Optuna search space from ssprog/conf/search/
   - _self_
 
 seed: 0
-# 1 thread: this small model gains nothing from a second one and suffers badly when the
-# cores are shared (measured: same errors, 24 s vs 217 s on a loaded 2-core box);
-# null = torch's default. SSPROG_TORCH_THREADS overrides it (the joblib launcher sets 1).
+# torch threads per job (null: torch's default); measured: see benchmarks/README.md
+# SSPROG_TORCH_THREADS overrides it (the joblib launcher sets 1).
 torch_threads: ${oc.env:SSPROG_TORCH_THREADS,1}
 
 hydra:

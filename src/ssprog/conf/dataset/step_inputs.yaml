@@ -10,7 +10,7 @@ generator:
   x0_low: 0.0
   x0_high: 10.0
   on_class: false  # true: initial states with the conserved totals of system.x0 (systems with laws)
-  substeps: 2  # RK4 steps per sample: max deviation from solve_ivp(rtol 1e-8) ~1e-5
+  substeps: 2  # RK4 steps per sample; measured: see benchmarks/README.md
 n_val: 10
 n_test: 50
 batch_size: 128

@@ -1,0 +1,45 @@
+# @package _global_
+# The paper's second example: the combinatorial promoter (corrected dx10, see
+# ssprog/conf/system/combinatorial_promoter.yaml) under ramp inputs, inputs in (0.01, 1).
+# Targets x6 (this preset) and x10 (`program.target=x10`). Steady states of the model and of
+# the true ODE are solved on the conservation class of system.x0.
+defaults:
+  - override /system: combinatorial_promoter
+  - override /dataset: ramp_inputs
+
+dataset:
+  generator:
+    n_trajectories: 80
+    n_steps: 1000
+    # initial-state box (totals near 1, repressor 0..20); measured: see experiments/paper/README.md
+    x0_low: [0.5, 0.0, 0.0, 0.0, 0.5, 0.0, 0.0, 0.0, 0.5, 0.0, 0.0]
+    x0_high: [1.5, 20.0, 0.2, 0.2, 1.5, 0.2, 0.2, 0.2, 1.5, 0.2, 0.2]
+    # start on the conservation class of system.x0; measured: see experiments/paper/README.md
+    on_class: true
+  n_val: 8
+  n_test: 16
+  batch_size: 512
+program:
+  target: x6
+  verify:
+    max_time: 200.0  # then solved on the class (slow repressor mode), see verification.py
+    true_grid: 21
+    n_refine: 2
+model:
+  horizon: 20  # multi-step loss over 500 time units (2 e-folds of the slow mode at u = (1, 1))
+  # keep the activator, RNAP and DNA totals exactly; measured: see experiments/paper/README.md
+  conserve: true
+  # exact penalty: class spectral radius <= 0.9995; measured: see experiments/paper/README.md
+  stability_weight: 100.0
+  stability_radius: 0.9995
+  stability_penalty: linear
+  # fit the class steady state to the data's rest states; measured: see experiments/paper/README.md
+  rest_weight: 1.0
+optimizer:
+  lr: 3e-3  # the preset's step; measured: see experiments/paper/README.md
+trainer:
+  # a bounded budget on a shared CPU; measured: see experiments/paper/README.md
+  max_epochs: 40
+  max_time: "00:00:20:00"
+  early_stopping_patience: 15
+# Alternatives (other dt, horizon, models, data designs): see experiments/paper/README.md

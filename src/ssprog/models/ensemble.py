@@ -1,0 +1,236 @@
+"""K `DeepKoopman` members trained as one batched model (a deep ensemble in one pass).
+
+`GroupedDeepKoopman` holds the members' weights with a leading member axis (K, ...): every
+dense layer is one batched matmul over the members and Kx, Ku are (K, nL, nL), (K, nL, mL), so
+one forward / backward pass serves all K members. The members stay independent: the summed
+loss has as gradient on member k's slice exactly member k's own gradient, and Adam
+(elementwise) on the grouped parameters is K separate Adams. Its loss terms are those of
+`DeepKoopman.loss` (checked against it in the tests), except that the multi-step rollout
+reuses the one-step term's lifts psi_x(z_0), psi_u(v) instead of recomputing them (the same
+values; ``share_lifts=False`` recomputes them, as `DeepKoopman.loss` does).
+
+Only the additive form is grouped (``mixed='none'``, no fixed dictionaries, no ``conserve``,
+no ``rest_weight``); ``stability_weight``, ``lambda1``, ``lambda2`` are. Measured on the
+default IFFL job against K sequential fits and against `torch.func.vmap` over stacked
+parameters in ``benchmarks/ensemble_training.py``.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+
+import torch
+from torch import nn
+
+from ssprog.models.deepdmd import DeepKoopman
+
+SHARED_SETTINGS = (
+    "n_states",
+    "horizon",
+    "input_constant",
+    "multistep_weight",
+    "lambda1",
+    "lambda2",
+    "stability_weight",
+    "stability_radius",
+    "stability_penalty",
+)
+
+
+def check_groupable(members: Sequence[DeepKoopman]) -> None:
+    """Raise `ValueError` naming the option or member that `GroupedDeepKoopman` cannot take."""
+    if not members:
+        raise ValueError("an ensemble needs at least one member")
+    for k, m in enumerate(members):
+        bad = [
+            name
+            for name, off in (
+                ("model.mixed", m.mixed == "none"),
+                ("model.conserve", not m.conserve),
+                ("model.rest_weight", m.rest_weight == 0),
+                ("model.x_observables", not len(m.dictionary.parts)),
+                ("model.u_observables", not len(m.u_dictionary.parts)),
+            )
+            if not off
+        ]
+        if bad:
+            raise ValueError(
+                f"ensemble member {k}: grouped training takes only the additive form "
+                f"without {', '.join(bad)}"
+            )
+    shapes = [{n: tuple(p.shape) for n, p in m.named_parameters()} for m in members]
+    settings = [_settings(m) for m in members]
+    for k in range(1, len(members)):
+        if shapes[k] != shapes[0] or settings[k] != settings[0]:
+            raise ValueError(
+                f"ensemble member {k}: its architecture or loss differs from member 0's"
+            )
+
+
+def _settings(m: DeepKoopman) -> tuple:
+    """The loss settings and activation types that members must share."""
+    acts = [type(layer) for net in (m.phi_x, m.phi_u) if net is not None for layer in net]
+    return (*(getattr(m, name) for name in SHARED_SETTINGS), *acts)
+
+
+class GroupedDense(nn.Module):
+    """K copies of one `nn.Sequential` dense network as batched matmuls: weights (K, in, out)."""
+
+    def __init__(self, nets: Sequence[nn.Sequential]) -> None:
+        super().__init__()
+        idx = [i for i, layer in enumerate(nets[0]) if isinstance(layer, nn.Linear)]
+        self.weight = nn.ParameterList(
+            nn.Parameter(torch.stack([n[i].weight.detach().mT for n in nets]).contiguous())
+            for i in idx
+        )
+        self.bias = nn.ParameterList(
+            nn.Parameter(torch.stack([n[i].bias.detach() for n in nets])[:, None].clone())
+            for i in idx
+        )
+        self.act = copy.deepcopy(nets[0][1]) if len(idx) > 1 else nn.Identity()
+        self._idx = idx
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """x (1 or K, N, in) -> (K, N, out)."""
+        for j, (w, b) in enumerate(zip(self.weight, self.bias, strict=True)):
+            x = torch.baddbmm(b, x.expand(w.shape[0], -1, -1), w) if j == 0 else x @ w + b
+            if j < len(self.weight) - 1:
+                x = self.act(x)
+        return x
+
+    @torch.no_grad()
+    def write_back(self, nets: Sequence[nn.Sequential]) -> None:
+        """Copy member k's slice into ``nets[k]``."""
+        for k, net in enumerate(nets):
+            for j, i in enumerate(self._idx):
+                net[i].weight.copy_(self.weight[j][k].mT)
+                net[i].bias.copy_(self.bias[j][k, 0])
+
+
+class GroupedDeepKoopman(nn.Module):
+    """K additive `DeepKoopman` members (same architecture and loss settings) as one module."""
+
+    def __init__(self, members: Sequence[DeepKoopman], share_lifts: bool = True) -> None:
+        super().__init__()
+        check_groupable(members)
+        self.members, self.share_lifts = list(members), share_lifts
+        m0 = self.members[0]
+        for name in SHARED_SETTINGS:
+            setattr(self, name, getattr(m0, name))
+        self.Kx = nn.Parameter(torch.stack([m.Kx.detach() for m in members]).clone())
+        self.Ku = nn.Parameter(torch.stack([m.Ku.detach() for m in members]).clone())
+        self.phi_x = GroupedDense([m.phi_x for m in members]) if m0.phi_x is not None else None
+        self.phi_u = GroupedDense([m.phi_u for m in members]) if m0.phi_u is not None else None
+
+    def __len__(self) -> int:
+        return len(self.members)
+
+    def _lift(self, x: torch.Tensor, net: GroupedDense | None, const: bool) -> torch.Tensor:
+        """[x; net(x) (; 1)] for x (B, T, d) shared or (K, B, T, d) per member: (K, B, T, .)."""
+        K, lead = len(self), x.shape[-3:-1]
+        flat = x.reshape(-1 if x.ndim == 4 else 1, lead.numel(), x.shape[-1]).expand(K, -1, -1)
+        parts = [flat] + ([net(flat[:1] if x.ndim == 3 else flat)] if net is not None else [])
+        if const:
+            parts.append(torch.ones_like(flat[..., :1]))
+        return torch.cat(parts, -1).reshape(K, *lead, -1)
+
+    def psi_x(self, z: torch.Tensor) -> torch.Tensor:
+        """State observables [z; phi_x(z)] per member: (K, B, T, nL)."""
+        return self._lift(z, self.phi_x, False)
+
+    def psi_u(self, v: torch.Tensor) -> torch.Tensor:
+        """Input observables [v; phi_u(v) (; 1)] per member: (K, B, T, mL)."""
+        return self._lift(v, self.phi_u, self.input_constant)
+
+    @staticmethod
+    def _apply(x: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+        """x (K, B, T, a) @ K^T per member (K, b, a): (K, B, T, b)."""
+        k, b, t, a = x.shape
+        return torch.bmm(x.reshape(k, b * t, a), K.mT).reshape(k, b, t, -1)
+
+    def rollout(self, psi0: torch.Tensor, drive: torch.Tensor) -> torch.Tensor:
+        """States (K, B, H, n) from lifted psi0 (K, B, nL) under Ku psi_u terms (K, B, H, nL)."""
+        psi, out, KxT = psi0, [], self.Kx.mT
+        for k in range(drive.shape[2]):
+            psi = torch.bmm(psi, KxT) + drive[:, :, k]
+            out.append(psi[..., : self.n_states])
+        return torch.stack(out, 2)
+
+    def loss_terms(self, z: torch.Tensor, v: torch.Tensor) -> dict[str, torch.Tensor]:
+        """`DeepKoopman.loss`'s terms per member ((K,) each) on windows z (B, H + 1, n),
+        v (B, H, m) shared by all members, or (K, B, ...) each member its own."""
+        psi, pu = self.psi_x(z), self.psi_u(v)
+        drive = self._apply(pu, self.Ku)
+        pred = self._apply(psi[:, :, :-1], self.Kx) + drive
+        terms = {"one_step": (psi[:, :, 1:] - pred).pow(2).mean((1, 2, 3))}
+        total = terms["one_step"]
+        if self.multistep_weight > 0:
+            h = min(self.horizon, v.shape[-2])
+            zt = z if z.ndim == 4 else z[None]
+            if self.share_lifts:
+                psi0, dr = psi[:, :, 0], drive[:, :, :h]
+            else:  # as DeepKoopman.loss: lift z_0 and v again
+                psi0 = self.psi_x(zt[:, :, :1])[:, :, 0]
+                dr = self._apply(self.psi_u(v[..., :h, :]), self.Ku)
+            err = self.rollout(psi0, dr) - zt[:, :, 1 : h + 1]
+            terms["multistep"] = err.pow(2).mean((1, 2, 3))
+            total = total + self.multistep_weight * terms["multistep"]
+        return self._penalties(terms, total)
+
+    def _penalties(self, terms: dict, total: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Stability (exact rho(Kx)), lambda1 and lambda2 terms per member, as DeepKoopman."""
+        if self.stability_weight > 0:
+            excess = torch.relu(
+                torch.linalg.eigvals(self.Kx).abs().amax(-1) - self.stability_radius
+            )
+            terms["stability"] = excess if self.stability_penalty == "linear" else excess.pow(2)
+            total = total + self.stability_weight * terms["stability"]
+        if self.lambda1 > 0:
+            norm = torch.linalg.matrix_norm
+            total = total + self.lambda1 * (norm(self.Kx, ord=2) + norm(self.Ku, ord=2))
+        if self.lambda2 > 0:
+            nets = [n for n in (self.phi_x, self.phi_u) if n is not None]
+            l1 = [p.abs().flatten(1).sum(1) for n in nets for p in n.parameters()]
+            total = total + self.lambda2 * sum(l1)
+        terms["loss"] = total
+        return terms
+
+    def losses(self, z: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+        """Every member's total loss (K,)."""
+        return self.loss_terms(z, v)["loss"]
+
+    @torch.no_grad()
+    def write_back(self) -> list[DeepKoopman]:
+        """Copy the grouped weights into the member modules (e.g. before `to_koopman`)."""
+        for k, m in enumerate(self.members):
+            m.Kx.copy_(self.Kx[k])
+            m.Ku.copy_(self.Ku[k])
+        for name in ("phi_x", "phi_u"):
+            if getattr(self, name) is not None:
+                getattr(self, name).write_back([getattr(m, name) for m in self.members])
+        return self.members
+
+
+def ensemble_epoch(
+    ensemble: GroupedDeepKoopman,
+    optimizer: torch.optim.Optimizer,
+    z: torch.Tensor,
+    v: torch.Tensor,
+    batches: Sequence[torch.Tensor],
+) -> torch.Tensor:
+    """One epoch over index ``batches`` of the windows (z, v): each step sums the members'
+    losses (independent gradients) and steps ``optimizer``. Returns the members' mean loss
+    over the epoch (K, float64), weighted by batch size; a non-finite loss raises naming the
+    member."""
+    total = torch.zeros(len(ensemble), dtype=torch.float64)
+    for idx in batches:
+        losses = ensemble.losses(z[idx], v[idx])
+        if not bool(torch.isfinite(losses).all()):
+            bad = (~torch.isfinite(losses)).nonzero().flatten().tolist()
+            raise FloatingPointError(f"non-finite training loss of ensemble member(s) {bad}")
+        optimizer.zero_grad(set_to_none=True)
+        losses.sum().backward()
+        optimizer.step()
+        total += losses.detach().double() * len(idx)
+    return total / sum(len(i) for i in batches)
