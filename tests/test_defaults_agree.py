@@ -26,6 +26,7 @@ from hydra.utils import get_object
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 from ssprog.config import schema
+from ssprog.config.validate import ENSEMBLE_KEYS
 from ssprog.models.dictionaries import RBF, Hill, Polynomial
 from ssprog.systems.base import System
 
@@ -174,8 +175,9 @@ def disagreements(target_path: str, node: DictConfig, where: str) -> list[Findin
     takes_any = any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
     plain = OmegaConf.to_container(node, resolve=False)
     out: list[Finding] = []
+    job_keys = ENSEMBLE_KEYS if target.__module__.startswith("ssprog.models") else ()
     for key in node:
-        if key in HYDRA_KEYS:
+        if key in HYDRA_KEYS or key in job_keys:  # read by the job, not the estimator
             continue
         param = params.get(key)
         if param is None:

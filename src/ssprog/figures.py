@@ -77,6 +77,18 @@ def program_figures(
             grid = np.column_stack([grid[:, :2], np.tile(u_star[2:], (len(grid), 1))])
         true_j = np.where(opt.grid_ok, objective.value(opt.grid_x), np.nan)
         pred_j = objective.value(programmed.ss_map.numpy(grid))
+        if programmed.robust is not None:  # the members' mean and spread, with their u*
+            J = np.asarray(objective.value(programmed.ss_map.ensemble.numpy(grid)), float)
+            figs["ensemble_landscape.png"] = plotting.ensemble_landscape_figure(
+                grid,
+                J.mean(0),
+                J.std(0),
+                programmed.robust.member_u_star,
+                u_star,
+                opt.u,
+                system.input_names,
+                name,
+            )
         figs["steady_state_landscape.png"] = plotting.landscape_figure(
             grid, true_j, pred_j, u_star, opt.u, system.input_names, name, u_train
         )

@@ -15,15 +15,26 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from ssprog import figures, resume
-from ssprog.config.validate import Validated, validate
-from ssprog.models.contract import TrainingSetup
+from ssprog.config.validate import Validated, estimator_node, validate
+from ssprog.models.contract import Estimator, TrainingSetup
+from ssprog.models.koopman import KoopmanModel
 from ssprog.optimum_cache import verify_job
 from ssprog.recorder import RunRecorder, programming_report
 from ssprog.stages.data import PreparedData, prepare_data
-from ssprog.stages.evaluate import evaluate_model
+from ssprog.stages.ensemble import (
+    Trust,
+    bootstrap,
+    calibration,
+    evaluate_ensemble,
+    member_regrets,
+    program_ensemble,
+    u_star_trust,
+)
+from ssprog.stages.evaluate import Evaluation, evaluate_model
 from ssprog.stages.fit import Fitted, fit_model
 from ssprog.stages.program import Programmed, ProgramSettings, program_model
 from ssprog.stages.verify import Verified, VerifySettings, check_premise
+from ssprog.systems.base import System
 from ssprog.tracking import (
     ensure_experiment,
     job_params,
@@ -75,33 +86,29 @@ def _run_stages(
     rec.split(data)
     times["time_data_s"] = time.perf_counter() - t0
     t1 = time.perf_counter()
-    fitted = _fit(cfg, v, data, rec, callbacks, resume_from)
+    members = _fit_members(cfg, v, data, rec, callbacks, resume_from)
     times["time_fit_s"] = time.perf_counter() - t1
-    model_kwargs = {
-        k: x for k, x in OmegaConf.to_container(cfg.model).items() if not k.startswith("_")
+    kwargs = {
+        k: x
+        for k, x in OmegaConf.to_container(estimator_node(cfg.model)).items()
+        if not k.startswith("_")
     }
-    rec.model(fitted, data, model_kwargs, system, cfg.tracking.log_model)
-    ev = evaluate_model(fitted.model, data)
-    rec.metrics(ev.metrics)
-    rec.metrics(ev.coverage)
-    rec.figures(figures.evaluation_figures(system, data, ev, fitted.model))
+    for k, fitted in enumerate(members):
+        rec.model(fitted, data, kwargs, system, cfg.tracking.log_model and k == 0, member=k)
+    ev = _evaluate(system, [f.model for f in members], data, rec)
     t2 = time.perf_counter()
-    programmed = _program(cfg, v, fitted, data, rec)
+    programmed = _program(cfg, v, [f.model for f in members], data, rec)
     times["time_program_s"] = time.perf_counter() - t2
     t3 = time.perf_counter()
     verified = _verify(cfg, v, programmed, vs, rec)
     times["time_verify_s"] = time.perf_counter() - t3
     rec.programming(programming_report(objective, system.x0, programmed, verified))
     rec.verified(verified, programmed, {**times, "time_total_s": time.perf_counter() - t0})
+    trust = _trust(cfg, v, programmed, verified, vs, rec)
     rec.figures(
         figures.program_figures(system, objective, programmed, verified, vs, data.train.U.mean(1))
     )
-    log.info(
-        "test error %.4f | u* %s | regret %.3g",
-        ev.test_error,
-        np.round(programmed.u_star, 4).tolist(),
-        verified.regret,
-    )
+    rec.summary(ev.test_error, programmed, verified, trust)
     return ev.test_error
 
 
@@ -117,19 +124,47 @@ def _premise(v: Validated, settings: VerifySettings, rec: RunRecorder) -> None:
         raise
 
 
+def _evaluate(
+    system: System, models: list[KoopmanModel], data: PreparedData, rec: RunRecorder
+) -> Evaluation:
+    """The evaluation stage: one model, or the ensemble's mean prediction and its members."""
+    if len(models) == 1:
+        ev = evaluate_model(models[0], data)
+    else:
+        ev, errors = evaluate_ensemble(models, data)
+        rec.metrics({f"member{k}_test_multistep_rel_err": e for k, e in enumerate(errors)})
+    rec.metrics(ev.metrics)
+    rec.metrics(ev.coverage)
+    rec.figures(figures.evaluation_figures(system, data, ev, models[0]))
+    return ev
+
+
 def _program(
-    cfg: DictConfig, v: Validated, fitted: Fitted, data: PreparedData, rec: RunRecorder
+    cfg: DictConfig,
+    v: Validated,
+    models: list[KoopmanModel],
+    data: PreparedData,
+    rec: RunRecorder,
 ) -> Programmed:
-    """The program stage; a refused model is recorded as such."""
+    """The program stage (robust over the members of an ensemble); a refused model is
+    recorded as such."""
+    settings, p = ProgramSettings.from_mapping(cfg.program), cfg.program
     try:
-        programmed = program_model(
-            fitted.model,
-            v.system,
-            v.objective,
-            ProgramSettings.from_mapping(cfg.program),
-            data.train.U,
-            on_metrics=rec.metrics,
-        )
+        if len(models) == 1:
+            programmed = program_model(
+                models[0], v.system, v.objective, settings, data.train.U, on_metrics=rec.metrics
+            )
+        else:
+            programmed = program_ensemble(
+                models,
+                v.system,
+                v.objective,
+                settings,
+                p.robust,
+                p.kappa,
+                data.train.U,
+                on_metrics=rec.metrics,
+            )
     except Exception as err:
         rec.programming(
             programming_report(v.objective, v.system.x0, status="refused", reason=str(err)),
@@ -161,36 +196,82 @@ def _verify(
         raise
 
 
-def _fit(
+def _trust(
+    cfg: DictConfig,
+    v: Validated,
+    programmed: Programmed,
+    verified: Verified,
+    settings: VerifySettings,
+    rec: RunRecorder,
+) -> Trust:
+    """How far u* can be trusted; for ensembles also the calibration of the members' interval
+    and every member's own u* on the true system."""
+    trust = u_star_trust(programmed, cfg.program.trust_width, cfg.program.trust_agree)
+    extra: dict[str, float] = {}
+    if programmed.robust is not None:
+        extra["calibration_interval_coverage"] = calibration(programmed, verified, v.objective)
+        regrets = member_regrets(
+            v.system, v.objective, programmed.robust, verified.optimum, settings
+        )
+        extra.update({f"member{k}_regret": r for k, r in enumerate(regrets)})
+        extra["median_member_regret"] = float(np.nanmedian(regrets))
+    rec.trust(trust, extra)
+    return trust
+
+
+def _fit_members(
     cfg: DictConfig,
     v: Validated,
     data: PreparedData,
     rec: RunRecorder,
     callbacks: Sequence[L.Callback],
     resume_from: Path | None,
+) -> list[Fitted]:
+    """The job's own model, and for an ensemble the other members (seeds seed + k; with
+    ``model.bootstrap`` every member on its own resample of the training trajectories)."""
+    part = (lambda k: bootstrap(data, cfg.seed + k)) if v.bootstrap else (lambda k: data)
+    members = [_fit(cfg, v, v.estimator, part(0), rec, callbacks, resume_from, 0)]
+    for k in range(1, v.members):
+        L.seed_everything(cfg.seed + k, workers=True, verbose=False)  # its initial weights
+        members.append(_fit(cfg, v, v.new_estimator(), part(k), rec, (), None, k))
+    return members
+
+
+def _fit(
+    cfg: DictConfig,
+    v: Validated,
+    estimator: Estimator,
+    data: PreparedData,
+    rec: RunRecorder,
+    callbacks: Sequence[L.Callback],
+    resume_from: Path | None,
+    member: int = 0,
 ) -> Fitted:
-    """The fit stage with the run's hooks: metrics, Lightning logger, checkpoint uploads."""
-    every = cfg.tracking.checkpoint_every_n_epochs  # 0: only in the finally below
+    """The fit stage with the run's hooks: metrics, Lightning logger, checkpoint uploads (the
+    job's own model, member 0; other members train without a logger, into their own folder)."""
+    every = cfg.tracking.checkpoint_every_n_epochs if member == 0 else 0
+    ckpt = rec.checkpoint_dir if member == 0 else rec.checkpoint_dir / f"member{member}"
     setup = TrainingSetup(
         optimizer=v.optimizer,
         scheduler=v.scheduler,
         trainer=cfg.trainer,
         batch_size=cfg.dataset.batch_size,
-        seed=cfg.seed,
-        ckpt_dir=rec.checkpoint_dir,
+        seed=cfg.seed + member,
+        ckpt_dir=ckpt,
         logger=lightning_logger(cfg.tracking.experiment_name, rec.uri, rec.run_id)
-        if v.estimator.iterative
+        if estimator.iterative and member == 0
         else None,
         resume_from=resume_from,
         callbacks=callbacks,
         upload_checkpoint=rec.upload_checkpoint if every else None,
         upload_every=every,
     )
+    hook = rec.metrics if member == 0 else rec.member_metrics(member)
     try:
-        fitted = fit_model(v.estimator, data, v.system, setup, on_metrics=rec.metrics)
+        fitted = fit_model(estimator, data, v.system, setup, on_metrics=hook)
     finally:  # also when interrupted or diverged: the last checkpoint is kept
-        if v.estimator.iterative:
+        if estimator.iterative:
             rec.checkpoints()
-    if v.estimator.iterative:
+    if estimator.iterative and member == 0:
         rec.training_curves()
     return fitted

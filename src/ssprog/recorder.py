@@ -4,7 +4,8 @@ checkpoints, the model and ``programming.json`` (the logged layout is defined he
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Iterator, Mapping
+import logging
+from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +20,7 @@ from ssprog import plotting
 from ssprog.models.serialize import save_model
 from ssprog.programming.objectives import Objective
 from ssprog.stages.data import PreparedData
+from ssprog.stages.ensemble import Trust
 from ssprog.stages.fit import Fitted
 from ssprog.stages.program import Programmed
 from ssprog.stages.verify import Verified
@@ -26,6 +28,7 @@ from ssprog.systems.base import System
 from ssprog.tracking import tracked_run
 
 CURVES = ("train_loss", "val_multistep_rel_err")
+log = logging.getLogger("ssprog")
 
 
 def programming_report(
@@ -59,6 +62,8 @@ def programming_report(
         )
         if programmed.note:
             out["model_note"] = programmed.note
+        if programmed.robust is not None:  # every member's u* and the interval at u*
+            out["ensemble"] = programmed.robust.to_dict()
     if verified is not None:
         v = verified
         out.update(
@@ -162,6 +167,10 @@ class RunRecorder:
         }
         self.figures({"training_curves.png": plotting.training_curves_figure(hist)})
 
+    def member_metrics(self, member: int) -> Callable[[Mapping[str, float]], None]:
+        """A metrics hook that names every metric ``member<k>_<name>``."""
+        return lambda values: self.metrics({f"member{member}_{k}": v for k, v in values.items()})
+
     def model(
         self,
         fitted: Fitted,
@@ -169,10 +178,14 @@ class RunRecorder:
         kwargs: Mapping[str, Any],
         system: System,
         pyfunc: bool,
+        member: int = 0,
     ) -> None:
-        """The fit's metrics, ``model/koopman.pt`` and (``pyfunc``) the MLflow pyfunc model."""
-        self.metrics(fitted.metrics())
-        path = self.out / "model" / "koopman.pt"
+        """The fit's metrics, ``model/koopman.pt`` (an ensemble's other members:
+        ``model/member<k>/koopman.pt``, metrics ``member<k>_*``) and (``pyfunc``) the MLflow
+        pyfunc model."""
+        (self.metrics if member == 0 else self.member_metrics(member))(fitted.metrics())
+        folder = "model" if member == 0 else f"model/member{member}"
+        path = self.out / folder / "koopman.pt"
         path.parent.mkdir(parents=True, exist_ok=True)
         save_model(
             fitted.estimator,
@@ -183,7 +196,7 @@ class RunRecorder:
             system.state_names,
             system.input_names,
         )
-        mlflow.log_artifact(str(path), artifact_path="model")
+        mlflow.log_artifact(str(path), artifact_path=folder)
         if pyfunc:
             _log_pyfunc(path, fitted, system)
 
@@ -226,6 +239,22 @@ class RunRecorder:
                 "true_optimum": "from this process's cache" if v.optimum_cached else "computed",
             }
         )
+
+    def trust(self, trust: Trust, extra: Mapping[str, float]) -> None:
+        """The ``u_star_trust`` tag (verdict and reasons) and the numbers behind it."""
+        self.tags({"u_star_trust": trust.tag()[:5000]})
+        self.metrics({**trust.metrics, **extra})
+
+    def summary(
+        self, test_error: float, programmed: Programmed, verified: Verified, trust: Trust
+    ) -> None:
+        """What the run found, in one line on the console and as the run's description."""
+        line = (
+            f"test error {test_error:.2%} | u* {np.round(programmed.u_star, 4).tolist()} | "
+            f"regret {verified.regret:.3%} | u* trust: {trust.tag()}"
+        )
+        mlflow.set_tag("mlflow.note.content", f"{line}\n\nrun {self.run_id} in {self.uri}")
+        log.info("%s | run %s", line, self.run_id)
 
     def _write_programming(self) -> None:
         if self._programming is not None:

@@ -92,7 +92,17 @@ class CsvDatasetConfig(DatasetConfig):
 
 
 @dataclass
-class DeepDMDConfig:
+class EnsembleKeys:
+    """Keys every model choice has beside its constructor's: an ensemble of ``ensemble``
+    members from seeds seed, seed + 1, ... (``bootstrap``: each on a resample of the training
+    trajectories); read by the job, not passed to the estimator."""
+
+    ensemble: int = 1
+    bootstrap: bool = False
+
+
+@dataclass
+class DeepDMDConfig(EnsembleKeys):
     """`ssprog.models.deepdmd.DeepKoopman`; n_states / n_inputs are filled from the system."""
 
     _target_: str = "ssprog.models.deepdmd.DeepKoopman"
@@ -142,7 +152,7 @@ class ObservableConfig:
 
 
 @dataclass
-class DMDcConfig:
+class DMDcConfig(EnsembleKeys):
     """`ssprog.models.dmdc.DMDc`: x+ = A x + B u (+ c) by least squares."""
 
     _target_: str = "ssprog.models.dmdc.DMDc"
@@ -154,7 +164,7 @@ class DMDcConfig:
 
 
 @dataclass
-class EDMDcConfig:
+class EDMDcConfig(EnsembleKeys):
     """`ssprog.models.edmdc.EDMDc`: state-inclusive dictionaries, optional bilinear terms."""
 
     _target_: str = "ssprog.models.edmdc.EDMDc"
@@ -250,6 +260,14 @@ class ProgramConfig:
     stability_margin: float | None = 0.01
     newton_tol: float = 1e-10  # implicit steady states (sep_xu, full)
     newton_maxiter: int = 50
+    # ensembles (model.ensemble > 1): u* maximises the members' mean objective (mean), the mean
+    # less kappa standard deviations (lcb) or the worst member (worst); minimisation mirrored
+    robust: str = "lcb"
+    kappa: float = 1.0
+    # u* is doubtful where the members' interval at u* is wider than trust_width of its mean
+    # or fewer than trust_agree of the members find (about) the same u*
+    trust_width: float = 0.05
+    trust_agree: float = 0.6
     verify: VerifyConfig = field(default_factory=VerifyConfig)
 
 

@@ -102,6 +102,9 @@ class Validated:
     estimator: Estimator
     optimizer: Callable | None
     scheduler: Callable | None
+    new_estimator: Callable[[], Estimator] | None = None  # ensembles: one more member
+    members: int = 1
+    bootstrap: bool = False
 
 
 #: what the command line's precheck validated, by the job's config, for the job to reuse
@@ -130,11 +133,13 @@ def validate(cfg: DictConfig) -> Validated:
         source = _check_data(cfg, system)
         _check_training(cfg)
         _check_program(cfg)
+        _check_ensemble(cfg)
         _check_system_use(cfg, system)
     else:
         system, source = done.system, done.data_source
     _fill_sizes(cfg, system)
-    estimator = _build(cfg.model, "model")  # constructors check their arguments, naming the key
+    node = estimator_node(cfg.model)
+    estimator = _build(node, "model")  # constructors check their arguments, naming the key
     _require(
         isinstance(estimator, Estimator),
         "model._target_",
@@ -145,7 +150,50 @@ def validate(cfg: DictConfig) -> Validated:
     scheduler = _build(cfg.scheduler, "scheduler", convert="none") if cfg.scheduler else None
     OmegaConf.resolve(cfg)
     objective = done.objective if done else build_objective(cfg.program, system)
+    members = int(cfg.model.get("ensemble", 1))
+    if members > 1:
+        return Validated(
+            system,
+            objective,
+            source,
+            estimator,
+            optimizer,
+            scheduler,
+            functools.partial(instantiate, node, _convert_="all"),
+            members,
+            bool(cfg.model.get("bootstrap", False)),
+        )
     return Validated(system, objective, source, estimator, optimizer, scheduler)
+
+
+#: keys of every model group that the job reads (`ssprog.config.schema.EnsembleKeys`)
+ENSEMBLE_KEYS = ("ensemble", "bootstrap")
+
+
+def estimator_node(model: DictConfig) -> DictConfig:
+    """The model group without the job's ensemble keys: what the estimator is built from."""
+    return OmegaConf.masked_copy(model, [k for k in model if k not in ENSEMBLE_KEYS])
+
+
+def _check_ensemble(cfg: DictConfig) -> None:
+    k = cfg.model.get("ensemble", 1)
+    _require(k >= 1, "model.ensemble", f"must be >= 1 (1: one model), got {k}")
+    _require(
+        k == 1 or not cfg.get("resume"),
+        "resume",
+        "an ensemble run (model.ensemble > 1) cannot be resumed; run it again",
+    )
+    p = cfg.program
+    _require(
+        p.robust in ("mean", "lcb", "worst"),
+        "program.robust",
+        f"must be mean, lcb or worst, got {p.robust!r}",
+    )
+    _require(p.kappa >= 0, "program.kappa", f"must be >= 0, got {p.kappa}")
+    _require(p.trust_width > 0, "program.trust_width", f"must be > 0, got {p.trust_width}")
+    _require(
+        0 <= p.trust_agree <= 1, "program.trust_agree", f"must be in [0, 1], got {p.trust_agree}"
+    )
 
 
 def _check_tracking(cfg: DictConfig) -> None:

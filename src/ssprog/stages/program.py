@@ -14,6 +14,7 @@ from ssprog.evaluation import outside_input_hull
 from ssprog.models.koopman import KoopmanModel
 from ssprog.programming.conservation import ClassSteadyStateMap
 from ssprog.programming.objectives import Objective
+from ssprog.programming.robust import RobustResult
 from ssprog.programming.solve import ProgramResult, solve_program
 from ssprog.programming.steady_state import SteadyStateMap
 from ssprog.systems.base import System
@@ -49,6 +50,7 @@ class Programmed:
     result: ProgramResult
     solution: dict[str, float]
     note: str | None = None
+    robust: RobustResult | None = None  # ensembles: the robust program over the members
 
     @property
     def u_star(self) -> np.ndarray:

@@ -1,0 +1,115 @@
+"""Ensembles in a job: members from seeds seed + k (member 0 is the job's own model), the
+robust u* over them, every member's u* and regret, the calibration of their interval, and a
+``u_star_trust`` verdict; bad ensemble settings are refused naming the key."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import mlflow
+import numpy as np
+import pytest
+from conftest import compose_config
+
+from ssprog.config.validate import ConfigError, validate
+from ssprog.data import step_inputs
+from ssprog.pipeline import run_job
+from ssprog.programming.solve import ProgramResult
+from ssprog.stages.data import prepare_data
+from ssprog.stages.ensemble import bootstrap, u_star_trust
+from ssprog.stages.program import Programmed
+from ssprog.systems import IFFL
+
+TINY = ["experiment=tiny", "program.robust=lcb"]
+
+
+def _runs(store):
+    client = mlflow.MlflowClient(store)
+    exp = client.get_experiment_by_name("ssprog").experiment_id
+    return client, {r.info.run_name: r for r in client.search_runs([exp])}
+
+
+@pytest.mark.slow
+def test_an_ensemble_job_programs_over_its_members(store, tmp_path):
+    run_job(
+        compose_config(
+            [*TINY, "model.ensemble=3", "tracking.run_name=ens", f"tracking.tracking_uri={store}"]
+        )
+    )
+    run_job(compose_config([*TINY, "tracking.run_name=one", f"tracking.tracking_uri={store}"]))
+    client, runs = _runs(store)
+    ens, one = runs["ens"], runs["one"]
+    assert ens.info.status == one.info.status == "FINISHED"
+    m = ens.data.metrics
+    # member 0 is the job's own model: the same as the single-model run of the same seed
+    assert m["member0_test_multistep_rel_err"] == one.data.metrics["test_multistep_rel_err"]
+    assert m["member0_regret"] == pytest.approx(one.data.metrics["regret"], rel=1e-9, abs=1e-12)
+    assert "member2_regret" in m and m["median_member_regret"] >= 0
+    assert len({m[f"member{k}_test_multistep_rel_err"] for k in range(3)}) == 3
+    assert 0 <= m["calibration_interval_coverage"] <= 1
+    assert m["ensemble_size"] == 3 and m["predicted_objective_min"] <= m["predicted_objective_max"]
+    prog = json.loads(
+        Path(
+            client.download_artifacts(ens.info.run_id, "programming.json", str(tmp_path))
+        ).read_text()
+    )
+    e = prog["ensemble"]
+    assert e["rule"] == "lcb" and len(e["member_u_star"]) == 3 and e["u_star"] == prog["u_star"]
+    assert e["j_min"] <= e["j_mean"] <= e["j_max"]
+    assert ens.data.tags["u_star_trust"].split(":")[0] in ("ok", "doubtful")
+    assert one.data.tags["u_star_trust"].startswith("unknown")
+    assert "regret" in ens.data.tags["mlflow.note.content"]
+    files = {a.path for a in client.list_artifacts(ens.info.run_id, "model/member2")}
+    assert "model/member2/koopman.pt" in files
+    figs = {a.path for a in client.list_artifacts(ens.info.run_id, "figures")}
+    assert "figures/ensemble_landscape.png" in figs
+
+
+@pytest.mark.parametrize(
+    "overrides, key",
+    [
+        (["model.ensemble=0"], "model.ensemble"),
+        (["model.ensemble=2", "program.robust=median"], "program.robust"),
+        (["program.kappa=-1"], "program.kappa"),
+        (["program.trust_agree=2"], "program.trust_agree"),
+        (["model.ensemble=2", "+resume=abc"], "resume"),
+    ],
+)
+def test_bad_ensemble_settings_are_refused_naming_the_key(store, overrides, key):
+    with pytest.raises(ConfigError, match=rf"^{key}: "):
+        validate(compose_config([*TINY, *overrides, f"tracking.tracking_uri={store}"]))
+
+
+def test_bootstrap_resamples_the_training_trajectories_only():
+    system = IFFL(input_low=0, input_high=10, dt=0.2, x0=[0] * 5)
+    data = prepare_data(
+        lambda system, seed: step_inputs(system, n_trajectories=20, n_steps=5, seed=seed),
+        system,
+        3,
+        4,
+        seed=0,
+    )
+    boot = bootstrap(data, seed=1)
+    assert boot.train.n_trajectories == data.train.n_trajectories
+    rows = {tuple(x.ravel()) for x in data.train.X}
+    assert all(tuple(x.ravel()) in rows for x in boot.train.X)  # drawn from the training set
+    assert len({tuple(x.ravel()) for x in boot.train.X}) < len(rows)  # with replacement
+    assert boot.val is data.val and boot.test is data.test and boot.x_scaler is data.x_scaler
+    assert not np.array_equal(bootstrap(data, seed=2).train.X, boot.train.X)
+
+
+def _programmed(robust=None, **solution) -> Programmed:
+    result = ProgramResult(np.zeros(2), np.zeros(5), 0.0, [])
+    return Programmed(ss_map=None, facts={}, result=result, solution=solution, robust=robust)
+
+
+def test_trust_names_its_reasons():
+    single = u_star_trust(_programmed(u_star_outside_training_hull=1.0), 0.05, 0.6)
+    assert single.verdict.startswith("unknown") and "outside the training" in single.tag()
+    wide = _programmed(robust=object(), u_star_interval_rel_width=0.3, u_star_members_agree=0.4)
+    t = u_star_trust(wide, 0.05, 0.6)
+    assert t.verdict == "doubtful" and t.metrics["u_star_trust_ok"] == 0
+    assert "30.0% of its mean" in t.tag() and "40% of the members" in t.tag()
+    fine = _programmed(robust=object(), u_star_interval_rel_width=0.01, u_star_members_agree=1)
+    assert u_star_trust(fine, 0.05, 0.6).tag() == "ok"
