@@ -306,5 +306,54 @@ def test_model_file_with_pickled_code_is_refused(tmp_path):
         load_model(path)
     assert not marker.exists()
     torch.save({"class": "subprocess.Popen", "init": {"args": ["true"]}, "state": {}}, path)
-    with pytest.raises(ValueError, match="refusing to load class 'subprocess.Popen' outside"):
+    with pytest.raises(ValueError, match=r"refusing to load class 'subprocess.Popen' \(known: "):
         load_model(path)
+
+
+@pytest.mark.parametrize(
+    "blob, refused",
+    [
+        # a callable reachable inside ssprog (Hydra's instantiate, imported by the config
+        # layer) that would build whatever _target_ the file carries: not a registered class
+        (
+            {
+                "class": "ssprog.config.validate.instantiate",
+                "init": {"config": {"_target_": "pathlib.Path.touch", "self": "MARKER"}},
+            },
+            r"refusing to load class 'ssprog.config.validate.instantiate' \(known: ",
+        ),
+        (
+            {"class": "ssprog.models.deepdmd.copy", "init": {}},
+            r"refusing to load class 'ssprog.models.deepdmd.copy'",
+        ),
+        # a registered class, but arguments that no constructor declares or that carry a target
+        (
+            {
+                "class": "ssprog.models.dmdc.DMDc",
+                "init": {"n_states": 5, "n_inputs": 2, "_target_": "pathlib.Path.touch"},
+            },
+            r"DMDc takes no argument\(s\) \['_target_'\]",
+        ),
+        (
+            {
+                "class": "ssprog.models.deepdmd.DeepKoopman",
+                "init": {
+                    "n_states": 5,
+                    "n_inputs": 2,
+                    "x_observables": [{"_target_": "pathlib.Path.touch", "self": "MARKER"}],
+                },
+            },
+            r"refusing its constructor arguments: init.x_observables\[0\]: key '_target_'",
+        ),
+    ],
+)
+def test_a_model_file_cannot_choose_what_code_runs(tmp_path, blob, refused):
+    """Only the registered estimator classes load, with plain arguments of their own
+    signature: a crafted file (its payload would create a marker file) is refused."""
+    marker = tmp_path / "marker-file"
+    text = repr(blob).replace("MARKER", str(marker))
+    path = tmp_path / "koopman.pt"
+    torch.save({**eval(text), "state": {}}, path)  # noqa: S307 - the test's own literal
+    with pytest.raises(ValueError, match=refused):
+        load_model(path)
+    assert not marker.exists()

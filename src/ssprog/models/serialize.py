@@ -2,15 +2,26 @@
 
 from __future__ import annotations
 
-import importlib
+import inspect
+from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 from torch import nn
 
 from ssprog.data.trajectories import Standardizer
+from ssprog.models.deepdmd import DeepKoopman
+from ssprog.models.dmdc import DMDc
+from ssprog.models.edmdc import EDMDc
 from ssprog.models.koopman import KoopmanModel
+
+#: the only classes a model file may name: a file never chooses what code runs on load
+ESTIMATORS: dict[str, type[nn.Module]] = {
+    f"{c.__module__}.{c.__qualname__}": c for c in (DeepKoopman, DMDc, EDMDc)
+}
+_PLAIN = (str, int, float, bool, type(None))
 
 
 def save_model(
@@ -48,18 +59,54 @@ def describe_load_error(err: BaseException) -> str:
     return f"{type(err).__name__}: {text[:300]}"
 
 
+def _plain(value: Any, where: str) -> None:
+    """Constructor arguments from a file: plain numbers, strings, lists and mappings only, and
+    no ``_target_`` anywhere (nothing that a config instantiator could turn into code)."""
+    if isinstance(value, Mapping):
+        for k, v in value.items():
+            if not isinstance(k, str) or k.startswith("_"):
+                raise ValueError(f"{where}: key {k!r} is not a constructor argument")
+            _plain(v, f"{where}.{k}")
+    elif isinstance(value, list | tuple):
+        for i, v in enumerate(value):
+            _plain(v, f"{where}[{i}]")
+    elif not isinstance(value, _PLAIN):
+        raise ValueError(f"{where}: {type(value).__name__} is not a plain value")
+
+
+def _checked_class(path: str | Path, blob: Mapping[str, Any]) -> type[nn.Module]:
+    """The registered estimator class a model file names, with its arguments checked against
+    that class's signature."""
+    name, init = blob.get("class"), blob.get("init")
+    cls = ESTIMATORS.get(name) if isinstance(name, str) else None
+    if cls is None:
+        known = ", ".join(sorted(ESTIMATORS))
+        raise ValueError(f"{path}: refusing to load class {name!r} (known: {known})")
+    if not isinstance(init, Mapping):
+        raise ValueError(f"{path}: its constructor arguments are not a mapping")
+    params = inspect.signature(cls).parameters
+    unknown = sorted(k for k in init if k not in params)
+    if unknown:
+        raise ValueError(f"{path}: {name} takes no argument(s) {unknown}")
+    try:
+        _plain(dict(init), "init")
+    except ValueError as err:
+        raise ValueError(f"{path}: refusing its constructor arguments: {err}") from err
+    return cls
+
+
 def load_estimator(path: str | Path) -> tuple[nn.Module, Standardizer, Standardizer]:
-    """Rebuild the estimator saved by `save_model` (only classes inside ``ssprog``)."""
+    """Rebuild the estimator saved by `save_model`: only the registered estimator classes
+    (`ESTIMATORS`) with plain constructor arguments; never code named by the file."""
     try:
         blob = torch.load(path, weights_only=True, map_location="cpu")
-        module, _, name = blob["class"].rpartition(".")
     except Exception as err:
         raise ValueError(
             f"{path}: not a readable ssprog model file ({describe_load_error(err)})"
         ) from err
-    if not module.startswith("ssprog."):
-        raise ValueError(f"{path}: refusing to load class {blob['class']!r} outside ssprog")
-    est = getattr(importlib.import_module(module), name)(**blob["init"])
+    if not isinstance(blob, Mapping):
+        raise ValueError(f"{path}: not an ssprog model file (no class and arguments)")
+    est = _checked_class(path, blob)(**blob["init"])
     try:
         est.load_state_dict(blob["state"])
     except RuntimeError as err:
