@@ -21,6 +21,7 @@ from ssprog.data.measured import write_trajectories_csv
 from ssprog.models.dmdc import DMDc
 from ssprog.pipeline import run_job
 from ssprog.systems import IFFL
+from ssprog.tracking import job_params, redact_credentials
 
 CALLS: list[str] = []
 
@@ -97,3 +98,36 @@ def test_the_precheck_hands_its_work_to_the_job_and_a_file_is_read_once(
     assert v.data_source(system=v.system, seed=0).n_trajectories == 12
     validate(compose_config(overrides))  # a job nobody prechecked validates (and reads) itself
     assert len(reads) == 2
+
+
+def test_tracking_credentials_are_never_logged():
+    cfg = compose_config(["experiment=tiny", "tracking.tracking_uri=http://ann:s3cret@host:5000"])
+    validate(cfg)  # fills the model sizes from the system
+    params = job_params(cfg)
+    assert params["tracking.tracking_uri"] == "http://***@host:5000"
+    assert not any("s3cret" in v for v in params.values())
+    assert redact_credentials("see https://u:p@h/x and sqlite:////a/b.db") == (
+        "see https://***@h/x and sqlite:////a/b.db"
+    )
+
+
+@pytest.mark.slow
+def test_the_run_stays_running_until_the_job_ends(store, monkeypatch):
+    """Lightning's MLflow logger would mark the run FINISHED when training ends; the job's run
+    must read RUNNING while it still programs and verifies."""
+    import ssprog.pipeline as pipeline
+
+    seen = []
+    real = pipeline.program_model
+
+    def program_and_look(*args, **kwargs):
+        run = mlflow.active_run()
+        seen.append(mlflow.MlflowClient(store).get_run(run.info.run_id).info.status)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(pipeline, "program_model", program_and_look)
+    run_job(compose_config(["experiment=tiny", f"tracking.tracking_uri={store}"]))
+    assert seen == ["RUNNING"]
+    client = mlflow.MlflowClient(store)
+    (run,) = client.search_runs([client.get_experiment_by_name("ssprog").experiment_id])
+    assert run.info.status == "FINISHED"

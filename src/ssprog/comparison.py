@@ -90,13 +90,21 @@ def parent_run(
     client.set_terminated(pid, "FINISHED")
 
 
-def job_model(uri: str, run_id: str) -> KoopmanModel:
-    """The `KoopmanModel` a finished job logged (``model/koopman.pt``)."""
+def job_model(uri: str, run_id: str, member: int = 0) -> KoopmanModel:
+    """The `KoopmanModel` a finished job logged (``model/koopman.pt``; an ensemble's other
+    members: ``member=k``, ``model/member<k>/koopman.pt``)."""
+    where = "model/koopman.pt" if member == 0 else f"model/member{member}/koopman.pt"
     with tempfile.TemporaryDirectory() as tmp:
         path = mlflow.artifacts.download_artifacts(
-            run_id=run_id, artifact_path="model/koopman.pt", tracking_uri=uri, dst_path=tmp
+            run_id=run_id, artifact_path=where, tracking_uri=uri, dst_path=tmp
         )
         return load_model(path)
+
+
+def job_members(uri: str, run: mlflow.entities.Run) -> list[KoopmanModel]:
+    """Every member of a finished ensemble job (one model for a single-model job)."""
+    k = int(float(run.data.params.get("model.ensemble", "1")))
+    return [job_model(uri, run.info.run_id, j) for j in range(k)]
 
 
 def program_and_verify(

@@ -25,7 +25,7 @@ from ssprog.stages.fit import Fitted
 from ssprog.stages.program import Programmed
 from ssprog.stages.verify import Verified
 from ssprog.systems.base import System
-from ssprog.tracking import tracked_run
+from ssprog.tracking import redact_credentials, tracked_run
 
 CURVES = ("train_loss", "val_multistep_rel_err")
 log = logging.getLogger("ssprog")
@@ -114,10 +114,14 @@ class RunRecorder:
             rec = cls(uri, run.info.run_id, out)
             if resumed is None:
                 mlflow.log_params(params)
-                mlflow.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config.yaml")
+                mlflow.log_text(
+                    redact_credentials(OmegaConf.to_yaml(cfg, resolve=True)), "config.yaml"
+                )
             else:  # same run: params stay, allowed changes are named in the tag
                 mlflow.set_tag("resumed_from", resumed.describe())
-                mlflow.log_text(OmegaConf.to_yaml(cfg, resolve=True), "config_resume.yaml")
+                mlflow.log_text(
+                    redact_credentials(OmegaConf.to_yaml(cfg, resolve=True)), "config_resume.yaml"
+                )
             try:
                 yield rec
             finally:

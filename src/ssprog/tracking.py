@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import signal
 import threading
 from collections.abc import Iterator, Mapping
@@ -30,10 +31,16 @@ def reset_global_state(seed: int, threads: int | None) -> None:
 
 
 def lightning_logger(experiment_name: str, uri: str, run_id: str) -> Any:
-    """Lightning's MLflow logger writing into the job's run (never its default file store)."""
+    """Lightning's MLflow logger writing into the job's run (never its default file store).
+    It leaves the run's status alone: Lightning's own logger marks the run FINISHED when
+    training ends, while the job still programs, verifies (and trains other members)."""
     from lightning.pytorch.loggers import MLFlowLogger
 
-    return MLFlowLogger(experiment_name=experiment_name, tracking_uri=uri, run_id=run_id)
+    class JobRunLogger(MLFlowLogger):
+        def finalize(self, status: str = "success") -> None:
+            """Nothing to end: `tracked_run` ends the run when the job does."""
+
+    return JobRunLogger(experiment_name=experiment_name, tracking_uri=uri, run_id=run_id)
 
 
 class Terminated(KeyboardInterrupt):
@@ -138,11 +145,25 @@ def flatten(d: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
+_CREDENTIALS = re.compile(r"(\b[a-zA-Z][a-zA-Z0-9+.-]*://)[^/@\s]+@")
+
+
+def redact_credentials(text: str) -> str:
+    """``scheme://user:password@host`` -> ``scheme://***@host`` (params and logged configs
+    never carry a tracking server's credentials)."""
+    return _CREDENTIALS.sub(r"\1***@", text)
+
+
 def job_params(cfg: Any) -> dict[str, str]:
     """The params a job logs: its resolved config flattened to "a.b.c" keys (without
-    ``resume``), values as strings cut to MLflow's 6000 characters."""
+    ``resume``), values as strings cut to MLflow's 6000 characters, credentials in URIs
+    redacted."""
     container = OmegaConf.to_container(cfg, resolve=True)
-    return {k: str(val)[:6000] for k, val in flatten(container).items() if k != "resume"}
+    return {
+        k: redact_credentials(str(val))[:6000]
+        for k, val in flatten(container).items()
+        if k != "resume"
+    }
 
 
 @contextlib.contextmanager

@@ -1,0 +1,77 @@
+"""Program the members of logged ensemble runs again under each robust rule (no retraining) and
+verify every u* on the true ODE: which rule would have chosen well, seed by seed.
+
+    python experiments/ensembles/rules.py --tracking-uri sqlite:////tmp/ens/mlflow.db
+        [--parent-name lcb-K5] [--rules mean lcb:1 lcb:2 worst] [--out DIR]
+
+Reads the children of the latest parent run of that name in experiment ``ensembles``
+(written by ``run.py``); prints and writes ``rules.csv`` / ``rules.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import mlflow
+import pandas as pd
+
+from ssprog.comparison import compose_job, job_members
+from ssprog.config.validate import validate
+from ssprog.optimum_cache import verify_job
+from ssprog.stages.ensemble import program_ensemble
+from ssprog.stages.program import ProgramSettings
+from ssprog.stages.verify import VerifySettings
+
+
+def children(uri: str, parent_name: str) -> list[mlflow.entities.Run]:
+    """The FINISHED children of the latest parent run called ``parent_name``."""
+    client = mlflow.MlflowClient(uri)
+    exp = client.get_experiment_by_name("ensembles").experiment_id
+    (parent, *_) = client.search_runs(
+        [exp], f"tags.mlflow.runName = '{parent_name}'", order_by=["attributes.start_time DESC"]
+    )
+    return client.search_runs(
+        [exp],
+        f"tags.mlflow.parentRunId = '{parent.info.run_id}' and attributes.status = 'FINISHED'",
+    )
+
+
+def regret_under(rule: str, kappa: float, models, cfg, v) -> dict:
+    """u* of ``rule`` over the members and its true regret."""
+    programmed = program_ensemble(
+        models, v.system, v.objective, ProgramSettings.from_mapping(cfg.program), rule, kappa
+    )
+    settings = VerifySettings.from_mapping({**cfg.program.verify, "n_random": 0})
+    verified = verify_job(cfg, v.system, v.objective, programmed, settings)
+    return {"u_star": [round(float(u), 4) for u in programmed.u_star], "regret": verified.regret}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--tracking-uri", required=True)
+    ap.add_argument("--parent-name", default="lcb-K5")
+    ap.add_argument("--rules", nargs="+", default=["mean", "lcb:1", "lcb:2", "worst"])
+    ap.add_argument("--out", default="ensembles_out")
+    args = ap.parse_args()
+    rows = []
+    for run in children(args.tracking_uri, args.parent_name):
+        seed = int(run.data.params["seed"])
+        cfg = compose_job([f"seed={seed}", f"model.ensemble={run.data.params['model.ensemble']}"])
+        v = validate(cfg)
+        models = job_members(args.tracking_uri, run)
+        for spec in args.rules:
+            rule, _, kappa = spec.partition(":")
+            res = regret_under(rule, float(kappa or 1.0), models, cfg, v)
+            rows.append({"seed": seed, "rule": spec, **res})
+    df = pd.DataFrame(rows).sort_values(["rule", "seed"])
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    df.to_csv(out / "rules.csv", index=False)
+    (out / "rules.md").write_text(df.to_markdown(index=False))
+    print(df.to_string(index=False))
+    print(df.groupby("rule")["regret"].agg(["max", "median", "mean"]).to_string())
+
+
+if __name__ == "__main__":
+    main()
