@@ -10,7 +10,7 @@ from hydra.utils import instantiate
 from omegaconf import OmegaConf
 
 from ssprog.conf import CONF_DIR
-from ssprog.config.validate import ConfigError, validate
+from ssprog.config.validate import ConfigError, estimator_node, validate
 
 GROUPS = (
     "system",
@@ -23,6 +23,7 @@ GROUPS = (
     "tracking",
     "experiment",
     "search",
+    "loop",
 )
 
 
@@ -42,7 +43,8 @@ def test_choice_composes_validates_and_instantiates(group, choice, tmp_path):
     cfg = compose_config(overrides)
     v = validate(cfg)  # builds the system and the model, checks every range
     assert v.system.n_states == len(v.system.state_names)
-    model = instantiate(cfg.model, _convert_="all")
+    model = v.estimator  # built from the model group without the job's ensemble keys
+    assert type(model) is type(instantiate(estimator_node(cfg.model), _convert_="all"))
     if isinstance(model, torch.nn.Module) and list(model.parameters()):  # trained nets
         opt = instantiate(cfg.optimizer)(params=model.parameters())
         if cfg.scheduler is not None:

@@ -25,16 +25,14 @@ from ssprog.stages.verify import VerifySettings
 
 
 def children(uri: str, parent_name: str) -> list[mlflow.entities.Run]:
-    """The FINISHED children of the latest parent run called ``parent_name``."""
+    """The finished children (with a regret) of the latest parent run ``parent_name``."""
     client = mlflow.MlflowClient(uri)
     exp = client.get_experiment_by_name("ensembles").experiment_id
     (parent, *_) = client.search_runs(
         [exp], f"tags.mlflow.runName = '{parent_name}'", order_by=["attributes.start_time DESC"]
     )
-    return client.search_runs(
-        [exp],
-        f"tags.mlflow.parentRunId = '{parent.info.run_id}' and attributes.status = 'FINISHED'",
-    )
+    runs = client.search_runs([exp], f"tags.mlflow.parentRunId = '{parent.info.run_id}'")
+    return [r for r in runs if r.info.status == "FINISHED" and "regret" in r.data.metrics]
 
 
 def regret_under(rule: str, kappa: float, models, cfg, v) -> dict:

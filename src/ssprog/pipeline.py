@@ -49,12 +49,16 @@ NO_STEADY_STATE = "no steady state reached"
 
 
 def run_job(
-    cfg: DictConfig, tags: Mapping[str, str] | None = None, callbacks: Sequence[L.Callback] = ()
+    cfg: DictConfig,
+    tags: Mapping[str, str] | None = None,
+    callbacks: Sequence[L.Callback] = (),
+    prepared: PreparedData | None = None,
 ) -> float:
     """Run one configured job; returns the test multi-step error (for sweeps).
 
     ``tags`` go on the run (sweeps: the job's overrides); ``callbacks`` join the Lightning
-    Trainer's (search: pruning)."""
+    Trainer's (search: pruning); ``prepared`` replaces the data stage (``ssprog-loop``: the
+    data of a round)."""
     reset_global_state(cfg.seed, cfg.torch_threads)  # before the estimator's weights are drawn
     v = validate(cfg)
     uri = resolve_tracking_uri(cfg.tracking.tracking_uri)
@@ -67,7 +71,8 @@ def run_job(
             point = resume.fetch(uri, cfg.resume, params, out / "resume")
             resume.check_matches(point, v.estimator)
         with RunRecorder.open(uri, exp_id, cfg, params, out, point, tags) as rec:
-            return _run_stages(cfg, v, rec, callbacks, point.checkpoint if point else None)
+            resume_from = point.checkpoint if point else None
+            return _run_stages(cfg, v, rec, callbacks, resume_from, prepared)
 
 
 def _run_stages(
@@ -76,13 +81,16 @@ def _run_stages(
     rec: RunRecorder,
     callbacks: Sequence[L.Callback],
     resume_from: Path | None,
+    prepared: PreparedData | None = None,
 ) -> float:
     system, objective = v.system, v.objective
     vs = VerifySettings.from_mapping(cfg.program.verify)
     times: dict[str, float] = {}
     t0 = time.perf_counter()
     _premise(v, vs, rec)
-    data = prepare_data(v.data_source, system, cfg.dataset.n_val, cfg.dataset.n_test, cfg.seed)
+    data = prepared
+    if data is None:
+        data = prepare_data(v.data_source, system, cfg.dataset.n_val, cfg.dataset.n_test, cfg.seed)
     rec.split(data)
     times["time_data_s"] = time.perf_counter() - t0
     t1 = time.perf_counter()

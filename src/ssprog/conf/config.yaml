@@ -11,6 +11,7 @@ defaults:
   - tracking: sqlite
   - experiment: null
   - search: null  # ssprog-search only: an Optuna search space from ssprog/conf/search/
+  - loop: null  # ssprog-loop only (it selects loop=default): the design-test-learn loop
   - _self_
 
 seed: 0

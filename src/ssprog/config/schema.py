@@ -324,6 +324,24 @@ class SearchConfig:
 
 
 @dataclass
+class LoopConfig:
+    """The design-test-learn loop (``ssprog-loop``): rounds of one ensemble job each, with new
+    experiments (constant inputs from ``system.x0``) appended to the training data between
+    rounds; stops when the members' relative interval width at u* drops below ``tol``."""
+
+    initial_trajectories: int = 10  # round 0's training trajectories (the dataset generator's)
+    max_rounds: int = 5
+    tol: float = 0.01  # stop when u_star_interval_rel_width < tol
+    explore: int = 1  # extra experiments per round where the members disagree most
+    strategy: str = "program"  # program | random | sobol: where the new experiments go
+    n_candidates: int = 256  # scrambled-Sobol candidate inputs scored by the members' spread
+    next: str | None = None  # CSV path: write the next design there and stop (measured data)
+    n_val: int = 5  # fixed held-out trajectories, drawn once, never grown
+    n_test: int = 20
+    resume: str | None = None  # parent run id (default: found by the loop's config)
+
+
+@dataclass
 class Config:
     """The whole job."""
 
@@ -339,6 +357,7 @@ class Config:
     torch_threads: int | None = None
     resume: str | None = None  # MLflow run id: continue its training from checkpoints/last.ckpt
     search: Any = None  # ssprog-search only (SearchConfig)
+    loop: Any = None  # ssprog-loop only (LoopConfig)
 
 
 def register() -> None:
@@ -346,6 +365,7 @@ def register() -> None:
     cs = ConfigStore.instance()
     cs.store(name="config_schema", node=Config)
     cs.store(group="search", name="search_schema", node=SearchConfig)
+    cs.store(group="loop", name="loop_schema", node=LoopConfig)
     cs.store(group="system", name="system_schema", node=SystemConfig)
     cs.store(group="dataset", name="step_inputs_schema", node=StepInputsDatasetConfig)
     cs.store(group="dataset", name="ramp_inputs_schema", node=RampInputsDatasetConfig)

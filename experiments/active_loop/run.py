@@ -1,0 +1,118 @@
+"""Design-test-learn loop vs random / Sobol experiments on the default IFFL (max x3).
+
+    python experiments/active_loop/run.py --seeds 0 1 2 --store /work/scratch/loop
+
+runs, for every seed and strategy, the loop that the command printed for it runs
+(``ssprog-loop <overrides>``), in one process (the true optimum is computed once), then writes
+``results.csv`` (one row per seed, strategy and round), ``table.md`` (mean and range over the
+seeds) and ``regret_vs_experiments.png`` here."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import warnings
+from dataclasses import asdict
+from pathlib import Path
+
+import pandas as pd
+
+from ssprog.comparison import compose_job
+from ssprog.loop.run import run_loop
+
+HERE = Path(__file__).parent
+STRATEGIES = ("program", "random", "sobol")
+COMMON = [
+    "model.ensemble=3",
+    "program.robust=lcb",
+    "loop.initial_trajectories=10",
+    "loop.max_rounds=5",
+    "loop.explore=1",
+    "loop.tol=1e-6",  # run every round, for the comparison (the widths are reported)
+    "torch_threads=1",
+    "trainer.enable_progress_bar=false",
+    "tracking.log_model=false",
+]
+
+
+def overrides(seed: int, strategy: str, store: Path) -> list[str]:
+    """The loop's command-line overrides (``ssprog-loop`` adds ``loop=default``)."""
+    uri = f"sqlite:///{store / 'mlflow.db'}"
+    return [*COMMON, f"loop.strategy={strategy}", f"seed={seed}", f"tracking.tracking_uri={uri}"]
+
+
+def run(seeds: list[int], store: Path, strategies: tuple[str, ...]) -> pd.DataFrame:
+    """Every loop, one after another; the rows so far are written after each."""
+    rows = []
+    for seed in seeds:
+        for strategy in strategies:
+            ov = overrides(seed, strategy, store)
+            print("ssprog-loop " + " ".join(ov), flush=True)
+            res = run_loop(compose_job(["loop=default", *ov]))
+            rows += [{"seed": seed, "strategy": strategy, **asdict(r)} for r in res.rows]
+            pd.DataFrame(rows).to_csv(HERE / "results.csv", index=False)
+    return pd.DataFrame(rows)
+
+
+def table(df: pd.DataFrame) -> str:
+    """Mean [min, max] over the seeds of the regret and the steady-state error, per round."""
+    g = df.groupby(["round", "strategy"])
+    out = [
+        "| round | experiments | strategy | seeds | regret mean [min, max] | "
+        "ss err at u* mean [min, max] | interval width mean |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for (r, s), d in g:
+        out.append(
+            f"| {r} | {int(d.n_experiments.iloc[0])} | {s} | {len(d)} | "
+            f"{d.regret.mean():.3%} [{d.regret.min():.3%}, {d.regret.max():.3%}] | "
+            f"{d.ss_err.mean():.2%} [{d.ss_err.min():.2%}, {d.ss_err.max():.2%}] | "
+            f"{d.width.mean():.2%} |"
+        )
+    return "\n".join(out) + "\n"
+
+
+def figure(df: pd.DataFrame, path: Path) -> None:
+    """Regret and steady-state error vs experiments: seed mean, band over the seeds."""
+    from ssprog.plotting import plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    for ax, col, title in (
+        (axes[0], "regret", "x3 regret at u*"),
+        (axes[1], "ss_err", "model steady-state rel. error at u*"),
+    ):
+        for s, d in df.groupby("strategy"):
+            g = d.groupby("n_experiments")[col]
+            n = g.mean().index
+            ax.plot(n, g.mean().clip(lower=1e-5), "o-", label=s)
+            ax.fill_between(n, g.min().clip(lower=1e-5), g.max().clip(lower=1e-5), alpha=0.2)
+        ax.set_yscale("log")
+        ax.set_xlabel("experiments added")
+        ax.set_title(title)
+    axes[0].legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seeds", type=int, nargs="+", default=[0])
+    p.add_argument("--store", type=Path, default=Path("/work/scratch/loop"))
+    p.add_argument("--strategies", nargs="+", default=list(STRATEGIES))
+    p.add_argument("--report-only", action="store_true", help="table + figure of results.csv")
+    a = p.parse_args()
+    logging.getLogger("lightning.pytorch").setLevel(logging.WARNING)
+    warnings.filterwarnings("ignore")
+    a.store.mkdir(parents=True, exist_ok=True)
+    df = (
+        pd.read_csv(HERE / "results.csv")
+        if a.report_only
+        else run(a.seeds, a.store, tuple(a.strategies))
+    )
+    (HERE / "table.md").write_text(table(df))
+    figure(df, HERE / "regret_vs_experiments.png")
+    print(table(df))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,94 @@
+"""The ``loop`` config group, checked with errors that name the key."""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf
+
+from ssprog.config.validate import ConfigError, check_schema
+from ssprog.stages.design import STRATEGIES
+
+
+def _require(ok: bool, key: str, msg: str) -> None:
+    if not ok:
+        raise ConfigError(f"loop.{key}: {msg}")
+
+
+@dataclass(frozen=True)
+class LoopSettings:
+    """The checked ``loop`` group (`ssprog.config.schema.LoopConfig`)."""
+
+    initial_trajectories: int
+    max_rounds: int
+    tol: float
+    explore: int
+    strategy: str
+    n_candidates: int
+    next: str | None
+    n_val: int
+    n_test: int
+    resume: str | None
+
+    @property
+    def measured(self) -> bool:
+        """One round per call, the next design written to ``next`` (measured data)."""
+        return self.next is not None
+
+
+def loop_settings(cfg: DictConfig) -> LoopSettings:
+    """The checked loop settings of a composed config; `ConfigError` naming the key."""
+    if cfg.get("loop") is None:
+        raise ConfigError("loop: no loop settings (choose loop=default)")
+    check_schema(cfg.loop, "loop.")
+    values = OmegaConf.to_container(cfg.loop, resolve=True)
+    known = [f.name for f in dataclasses.fields(LoopSettings)]
+    for key in values:
+        close = difflib.get_close_matches(str(key), known, n=1)
+        hint = f"; did you mean loop.{close[0]}?" if close else ""
+        _require(key in known, str(key), f"unknown key (not in LoopConfig){hint}")
+    s = LoopSettings(**values)
+    _require(
+        s.initial_trajectories >= 1,
+        "initial_trajectories",
+        f"must be >= 1, got {s.initial_trajectories}",
+    )
+    _require(s.max_rounds >= 1, "max_rounds", f"must be >= 1, got {s.max_rounds}")
+    _require(s.tol > 0, "tol", f"must be > 0, got {s.tol}")
+    _require(s.explore >= 0, "explore", f"must be >= 0, got {s.explore}")
+    _require(
+        s.strategy in STRATEGIES,
+        "strategy",
+        f"must be one of {list(STRATEGIES)}, got {s.strategy!r}",
+    )
+    _require(
+        s.n_candidates >= max(s.explore, 1),
+        "n_candidates",
+        f"must be >= max(explore, 1), got {s.n_candidates}",
+    )
+    _require(s.n_val >= 0, "n_val", f"must be >= 0, got {s.n_val}")
+    _require(s.n_test >= 1, "n_test", f"must be >= 1, got {s.n_test}")
+    if s.next is not None:
+        _require(s.next.endswith(".csv"), "next", f"must be a .csv path, got {s.next!r}")
+        folder = Path(s.next).expanduser().resolve().parent
+        _require(folder.is_dir(), "next", f"folder {folder} does not exist")
+    k = cfg.model.get("ensemble", 1)
+    if k < 2:
+        raise ConfigError(
+            f"model.ensemble: the loop needs an ensemble (>= 2 members: their spread picks the "
+            f"experiments and their interval width stops the loop), got {k}"
+        )
+    return s
+
+
+def loop_key(cfg: DictConfig) -> str:
+    """What identifies a loop: a hash of its config without ``loop.resume``
+    (a rerun of the same command finds the same parent run)."""
+    c = OmegaConf.to_container(cfg, resolve=False)
+    c["loop"] = {k: v for k, v in c["loop"].items() if k not in ("resume",)}
+    c.pop("hydra", None)
+    return hashlib.sha1(OmegaConf.to_yaml(OmegaConf.create(c)).encode()).hexdigest()[:12]
