@@ -36,7 +36,7 @@ from torch import Tensor
 from torch.func import functional_call, stack_module_state, vmap
 
 from ssprog.conf import CONF_DIR
-from ssprog.config.validate import validate
+from ssprog.config.validate import estimator_node, validate
 from ssprog.data.datamodule import windows
 from ssprog.data.trajectories import Standardizer, split_trajectories
 from ssprog.models.deepdmd import DeepKoopman
@@ -66,7 +66,7 @@ def make_members(cfg: DictConfig, k: int, seed: int, fit_data: tuple) -> list[De
     members = []
     for i in range(k):
         torch.manual_seed(seed + i)
-        net = instantiate(cfg.model, _convert_="all")
+        net = instantiate(estimator_node(cfg.model), _convert_="all")
         net.fit_observables(xs.transform(train.X), us.transform(train.U), xs, us)
         members.append(net)
     return members

@@ -19,7 +19,7 @@ from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 
 from ssprog.conf import CONF_DIR
-from ssprog.config.validate import validate
+from ssprog.config.validate import estimator_node, validate
 from ssprog.data.datamodule import TrajectoryDataModule
 from ssprog.data.trajectories import Standardizer, split_trajectories
 from ssprog.evaluation import relative_errors
@@ -62,7 +62,7 @@ def main() -> None:
     sp = split_trajectories(data.n_trajectories, cfg.dataset.n_val, cfg.dataset.n_test, args.seed)
     train, val, test = (data.subset(i) for i in (sp.train, sp.val, sp.test))
     xs, us = Standardizer.fit(train.X), Standardizer.fit(train.U)
-    net = instantiate(cfg.model, _convert_="all")
+    net = instantiate(estimator_node(cfg.model), _convert_="all")
     net.fit_observables(xs.transform(train.X), us.transform(train.U), xs, us)
     dm = TrajectoryDataModule(
         train,

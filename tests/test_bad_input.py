@@ -18,7 +18,7 @@ from runstate import runs
 
 import ssprog.pipeline as pipeline
 from ssprog import cli
-from ssprog.config.validate import ConfigError, validate
+from ssprog.config.validate import ConfigError, estimator_node, validate
 from ssprog.models.serialize import load_model
 from ssprog.tracking import ensure_experiment
 
@@ -243,7 +243,7 @@ def checkpoints() -> dict[int, dict]:
     for width in (16, 8):
         cfg = compose_config(["experiment=tiny", f"model.width={width}"])
         validate(cfg)
-        net = instantiate(cfg.model)
+        net = instantiate(estimator_node(cfg.model))
         state = {f"net.{k}": t for k, t in net.state_dict().items()}
         out[width] = {"epoch": 1, "state_dict": state}
     return out

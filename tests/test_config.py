@@ -7,7 +7,7 @@ from conftest import compose_config
 from hydra.errors import ConfigCompositionException
 from hydra.utils import instantiate
 
-from ssprog.config.validate import ConfigError, validate
+from ssprog.config.validate import ConfigError, estimator_node, validate
 
 
 def test_default_config_composes_and_instantiates():
@@ -15,7 +15,7 @@ def test_default_config_composes_and_instantiates():
     v = validate(cfg)
     assert v.system.n_states == 5 and v.objective.describe() == "max x3"
     assert (cfg.model.n_states, cfg.model.n_inputs) == (5, 2)  # filled from the system
-    net = instantiate(cfg.model)
+    net = instantiate(estimator_node(cfg.model))
     assert net.psi_x(__import__("torch").zeros(1, 5)).shape[-1] == 5 + cfg.model.n_lift_x
     opt = instantiate(cfg.optimizer)
     assert opt.func.__name__ == "Adam" and opt.keywords["lr"] > 0

@@ -13,7 +13,7 @@ from conftest import compose_config
 from hydra.utils import instantiate
 from scipy.optimize import brentq
 
-from ssprog.config.validate import ConfigError, validate
+from ssprog.config.validate import ConfigError, estimator_node, validate
 from ssprog.data import Standardizer
 from ssprog.models.deepdmd import DeepKoopman, spectral_bound
 from ssprog.models.koopman import KoopmanModel
@@ -228,7 +228,7 @@ def test_plain_mixed_override_gets_the_stable_bilinear_defaults():
     for overrides, weight in (([], 0.0), (["model.mixed=sep_ux"], 10.0)):
         cfg = compose_config(overrides)
         validate(cfg)
-        net = instantiate(cfg.model, _convert_="all")
+        net = instantiate(estimator_node(cfg.model), _convert_="all")
         assert net.stability_weight == weight
         if weight:
             assert net.mixed_inputs == 2 and net.Kxu.shape == (net.nl, 2 * net.nl)

@@ -41,7 +41,9 @@ def overrides(seed: int, strategy: str, store: Path) -> list[str]:
     return [*COMMON, f"loop.strategy={strategy}", f"seed={seed}", f"tracking.tracking_uri={uri}"]
 
 
-def run(seeds: list[int], store: Path, strategies: tuple[str, ...]) -> pd.DataFrame:
+def run(
+    seeds: list[int], store: Path, strategies: tuple[str, ...], out: Path = HERE / "results.csv"
+) -> pd.DataFrame:
     """Every loop, one after another; the rows so far are written after each."""
     rows = []
     for seed in seeds:
@@ -50,7 +52,7 @@ def run(seeds: list[int], store: Path, strategies: tuple[str, ...]) -> pd.DataFr
             print("ssprog-loop " + " ".join(ov), flush=True)
             res = run_loop(compose_job(["loop=default", *ov]))
             rows += [{"seed": seed, "strategy": strategy, **asdict(r)} for r in res.rows]
-            pd.DataFrame(rows).to_csv(HERE / "results.csv", index=False)
+            pd.DataFrame(rows).to_csv(out, index=False)
     return pd.DataFrame(rows)
 
 
@@ -99,15 +101,22 @@ def main() -> None:
     p.add_argument("--seeds", type=int, nargs="+", default=[0])
     p.add_argument("--store", type=Path, default=Path("/work/scratch/loop"))
     p.add_argument("--strategies", nargs="+", default=list(STRATEGIES))
-    p.add_argument("--report-only", action="store_true", help="table + figure of results.csv")
+    p.add_argument("--report-only", action="store_true", help="table + figure of --results")
+    p.add_argument(
+        "--results",
+        type=Path,
+        nargs="+",
+        default=[HERE / "results.csv"],
+        help="where the rows go (with --report-only: the files to read, merged)",
+    )
     a = p.parse_args()
     logging.getLogger("lightning.pytorch").setLevel(logging.WARNING)
     warnings.filterwarnings("ignore")
     a.store.mkdir(parents=True, exist_ok=True)
     df = (
-        pd.read_csv(HERE / "results.csv")
+        pd.concat([pd.read_csv(f) for f in a.results], ignore_index=True)
         if a.report_only
-        else run(a.seeds, a.store, tuple(a.strategies))
+        else run(a.seeds, a.store, tuple(a.strategies), a.results[0])
     )
     (HERE / "table.md").write_text(table(df))
     figure(df, HERE / "regret_vs_experiments.png")

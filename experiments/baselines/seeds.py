@@ -16,7 +16,7 @@ import torch
 from hydra.utils import instantiate
 
 from ssprog.comparison import compose_job
-from ssprog.config.validate import validate
+from ssprog.config.validate import estimator_node, validate
 from ssprog.data.trajectories import Standardizer, TrajectoryData, split_trajectories
 from ssprog.evaluation import multistep_report
 
@@ -53,7 +53,7 @@ def fit_errors(overrides: Sequence[str], seeds: Sequence[int], split: str = "tes
     errors = []
     for seed in seeds:
         parts, xs, us = job_data(seed)
-        est = instantiate(cfg.model, _convert_="all")
+        est = instantiate(estimator_node(cfg.model), _convert_="all")
         est.fit(parts["train"], xs, us)
         metrics, _ = multistep_report(est.to_koopman(xs, us), parts[split], xs.std)
         errors.append(metrics["test_multistep_rel_err"])

@@ -31,7 +31,7 @@ from hydra.utils import instantiate
 from seeds import job_data
 
 from ssprog.comparison import compose_job
-from ssprog.config.validate import validate
+from ssprog.config.validate import estimator_node, validate
 from ssprog.data.trajectories import Standardizer, TrajectoryData
 from ssprog.evaluation import relative_errors
 from ssprog.programming.steady_state import SteadyStateMap
@@ -128,7 +128,7 @@ def score(
     for seed in seeds:
         for fit, held in _folds(seed, scheme, n_folds):
             xs, us = Standardizer.fit(fit.X), Standardizer.fit(fit.U)
-            est = instantiate(cfg.model, _convert_="all")
+            est = instantiate(estimator_node(cfg.model), _convert_="all")
             est.fit(fit, xs, us)
             model = est.to_koopman(xs, us)
             pred = model.predict(held.X[:, 0], held.U)
