@@ -47,16 +47,23 @@ def test_an_ensemble_job_programs_over_its_members(store, tmp_path):
     assert m["member0_regret"] == pytest.approx(one.data.metrics["regret"], rel=1e-9, abs=1e-12)
     assert "member2_regret" in m and m["median_member_regret"] >= 0
     assert len({m[f"member{k}_test_multistep_rel_err"] for k in range(3)}) == 3
-    assert 0 <= m["calibration_interval_coverage"] <= 1
-    assert m["ensemble_size"] == 3 and m["predicted_objective_min"] <= m["predicted_objective_max"]
+    regrets = [m[f"member{k}_regret"] for k in range(3)]
+    assert m["median_member_regret"] == pytest.approx(float(np.median(regrets)))
+    assert m["ensemble_size"] == 3
     prog = json.loads(
         Path(
             client.download_artifacts(ens.info.run_id, "programming.json", str(tmp_path))
         ).read_text()
     )
     e = prog["ensemble"]
-    assert e["rule"] == "lcb" and len(e["member_u_star"]) == 3 and e["u_star"] == prog["u_star"]
-    assert e["j_min"] <= e["j_mean"] <= e["j_max"]
+    assert e["rule"] == "lcb" and len(e["member_u_star"]) == 3
+    assert e["robust_value"] == pytest.approx(e["j_mean"] - e["kappa"] * e["j_std"])
+    one_prog = json.loads(
+        Path(
+            client.download_artifacts(one.info.run_id, "programming.json", str(tmp_path / "one"))
+        ).read_text()
+    )
+    assert e["member_u_star"][0] == pytest.approx(one_prog["u_star"])  # member 0 = one model
     assert ens.data.tags["u_star_trust"].split(":")[0] in ("ok", "doubtful")
     assert one.data.tags["u_star_trust"].startswith("unknown")
     assert "regret" in ens.data.tags["mlflow.note.content"]
@@ -74,6 +81,8 @@ def test_an_ensemble_job_programs_over_its_members(store, tmp_path):
         (["program.kappa=-1"], "program.kappa"),
         (["program.trust_agree=2"], "program.trust_agree"),
         (["model.ensemble=2", "+resume=abc"], "resume"),
+        (["model.bootstrap=true"], "model.bootstrap"),
+        (["model=dmdc", "model.ensemble=3"], "model.bootstrap"),
     ],
 )
 def test_bad_ensemble_settings_are_refused_naming_the_key(store, overrides, key):

@@ -56,9 +56,13 @@ def poison_validation_rollouts(monkeypatch, poisoned, calls: list | None = None)
 
 
 def assert_no_result(run, store) -> None:
-    """No u*, no regret: a failed job presents nothing as a result."""
+    """No u*, no regret: a failed job presents nothing as a result; its programming.json says
+    why it stopped."""
     assert "regret" not in run.data.metrics and "u_star_0" not in run.data.metrics
     assert run.data.tags.get("program_status") != "ok"
+    prog = load_json(store, run.info.run_id, "programming.json")
+    assert prog["status"] in ("failed", "interrupted", "refused", "no steady state reached")
+    assert prog["reason"] and "regret" not in prog
 
 
 # ---- divergent training -----------------------------------------------------------------------

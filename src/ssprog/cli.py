@@ -39,9 +39,13 @@ def _app(cfg: DictConfig) -> float:
     except KeyboardInterrupt as err:  # Ctrl-C / SIGTERM: the run is KILLED, say how to go on
         run = mlflow.last_active_run()
         if run is not None and HydraConfig.get().mode != RunMode.MULTIRUN:
+            how = (
+                "run it again (an ensemble run is not resumed)"
+                if cfg.model.get("ensemble", 1) > 1
+                else f"continue it with the same overrides plus resume={run.info.run_id}"
+            )
             print(
-                f"ssprog: interrupted ({err or 'Ctrl-C'}): run {run.info.run_id} is KILLED; "
-                f"continue it with the same overrides plus resume={run.info.run_id}",
+                f"ssprog: interrupted ({err or 'Ctrl-C'}): run {run.info.run_id} is KILLED; {how}",
                 file=sys.stderr,
             )
             raise SystemExit(130) from None

@@ -88,6 +88,7 @@ def _run_stages(
     times: dict[str, float] = {}
     t0 = time.perf_counter()
     _premise(v, vs, rec)
+    rec.programming(programming_report(objective, system.x0))  # "started", until it ends
     data = prepared
     if data is None:
         data = prepare_data(v.data_source, system, cfg.dataset.n_val, cfg.dataset.n_test, cfg.seed)
@@ -279,7 +280,7 @@ def _fit(
         fitted = fit_model(estimator, data, v.system, setup, on_metrics=hook)
     finally:  # also when interrupted or diverged: the last checkpoint is kept
         if estimator.iterative:
-            rec.checkpoints()
+            rec.checkpoints(member)
     if estimator.iterative and member == 0:
         rec.training_curves()
     return fitted

@@ -124,6 +124,9 @@ class RunRecorder:
                 )
             try:
                 yield rec
+            except BaseException as err:  # what ran is kept, with why it stopped
+                rec._stopped(err)
+                raise
             finally:
                 rec._write_programming()
 
@@ -157,10 +160,15 @@ class RunRecorder:
         """Copy one checkpoint file into the run now (survives a SIGKILL later)."""
         mlflow.log_artifact(str(path), "checkpoints")
 
-    def checkpoints(self) -> None:
-        """Log every checkpoint written so far (also after a failed or interrupted fit)."""
-        if self.checkpoint_dir.is_dir():
-            mlflow.log_artifacts(str(self.checkpoint_dir), artifact_path="checkpoints")
+    def checkpoints(self, member: int = 0) -> None:
+        """Log the checkpoints of one fit (also after a failed or interrupted fit): the job's
+        own model in ``checkpoints/``, an ensemble's member k in ``checkpoints/member<k>/``."""
+        where = "checkpoints" if member == 0 else f"checkpoints/member{member}"
+        folder = self.out / where
+        if folder.is_dir():
+            files = [p for p in folder.iterdir() if p.is_file()]
+            for path in files:
+                mlflow.log_artifact(str(path), artifact_path=where)
 
     def training_curves(self) -> None:
         """``figures/training_curves.png`` from the metric history logged during training."""
@@ -259,6 +267,15 @@ class RunRecorder:
         )
         mlflow.set_tag("mlflow.note.content", f"{line}\n\nrun {self.run_id} in {self.uri}")
         log.info("%s | run %s", line, self.run_id)
+
+    def _stopped(self, err: BaseException) -> None:
+        """A job that stopped between the program's start and its end (training failed,
+        Ctrl-C, an unexpected error): ``programming.json`` says so."""
+        report = self._programming
+        if report is not None and report.get("status") == "started":
+            interrupted = isinstance(err, KeyboardInterrupt)
+            report["status"] = "interrupted" if interrupted else "failed"
+            report["reason"] = f"{type(err).__name__}: {err}"[:5000]
 
     def _write_programming(self) -> None:
         if self._programming is not None:

@@ -151,6 +151,18 @@ def validate(cfg: DictConfig) -> Validated:
     OmegaConf.resolve(cfg)
     objective = done.objective if done else build_objective(cfg.program, system)
     members = int(cfg.model.get("ensemble", 1))
+    bootstrap = bool(cfg.model.get("bootstrap", False))
+    _require(
+        not bootstrap or members > 1,
+        "model.bootstrap",
+        "resamples the training data per ensemble member: set model.ensemble > 1",
+    )
+    _require(
+        members == 1 or estimator.iterative or bootstrap,
+        "model.bootstrap",
+        f"{type(estimator).__name__} is fitted in closed form: its ensemble members "
+        "differ only with model.bootstrap=true",
+    )
     if members > 1:
         return Validated(
             system,
@@ -161,7 +173,7 @@ def validate(cfg: DictConfig) -> Validated:
             scheduler,
             functools.partial(instantiate, node, _convert_="all"),
             members,
-            bool(cfg.model.get("bootstrap", False)),
+            bootstrap,
         )
     return Validated(system, objective, source, estimator, optimizer, scheduler)
 

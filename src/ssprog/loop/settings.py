@@ -76,6 +76,12 @@ def loop_settings(cfg: DictConfig) -> LoopSettings:
         _require(s.next.endswith(".csv"), "next", f"must be a .csv path, got {s.next!r}")
         folder = Path(s.next).expanduser().resolve().parent
         _require(folder.is_dir(), "next", f"folder {folder} does not exist")
+    measured = "path" in cfg.dataset.generator
+    _require(
+        not measured or s.next is not None,
+        "next",
+        "measured data (dataset=csv) need loop.next: the file the next design is written to",
+    )
     k = cfg.model.get("ensemble", 1)
     if k < 2:
         raise ConfigError(
