@@ -118,9 +118,12 @@ def test_unknown_loop_keys_are_refused_naming_the_key():
         loop_settings(cfg)
 
 
-def test_the_loop_key_ignores_resume_only():
-    a, b = compose_config(FAST), compose_config([*FAST, "loop.resume=abc"])
-    assert loop_key(a) == loop_key(b) != loop_key(compose_config([*FAST, "seed=1"]))
+def test_the_loop_key_ignores_what_does_not_change_the_rounds():
+    a = compose_config(FAST)
+    same = [["loop.resume=abc"], ["loop.max_rounds=7"], ["loop.tol=0.5"], ["torch_threads=2"]]
+    assert all(loop_key(compose_config([*FAST, *ov])) == loop_key(a) for ov in same)
+    for ov in (["seed=1"], ["loop.explore=2"], ["model.ensemble=3"]):
+        assert loop_key(compose_config([*FAST, *ov])) != loop_key(a)
 
 
 @pytest.mark.slow

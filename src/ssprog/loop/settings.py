@@ -91,10 +91,17 @@ def loop_settings(cfg: DictConfig) -> LoopSettings:
     return s
 
 
+#: keys that do not change what a loop's rounds compute: a loop continued with more rounds, a
+#: looser stop rule, other threads or another progress bar is the same loop
+NOT_IN_KEY = {"loop": ("resume", "max_rounds", "tol"), "trainer": ("enable_progress_bar",)}
+
+
 def loop_key(cfg: DictConfig) -> str:
-    """What identifies a loop: a hash of its config without ``loop.resume``
-    (a rerun of the same command finds the same parent run)."""
+    """What identifies a loop: a hash of its config without `NOT_IN_KEY` and ``torch_threads``
+    (a rerun of the same command, or one with more rounds, finds the same parent run)."""
     c = OmegaConf.to_container(cfg, resolve=False)
-    c["loop"] = {k: v for k, v in c["loop"].items() if k not in ("resume",)}
+    for group, keys in NOT_IN_KEY.items():
+        c[group] = {k: v for k, v in c[group].items() if k not in keys}
+    c.pop("torch_threads", None)
     c.pop("hydra", None)
     return hashlib.sha1(OmegaConf.to_yaml(OmegaConf.create(c)).encode()).hexdigest()[:12]
