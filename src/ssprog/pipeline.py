@@ -19,7 +19,7 @@ from ssprog.config.validate import Validated, estimator_node, validate
 from ssprog.models.contract import Estimator, TrainingSetup
 from ssprog.models.koopman import KoopmanModel
 from ssprog.optimum_cache import verify_job
-from ssprog.recorder import RunRecorder, programming_report
+from ssprog.recorder import RunRecorder
 from ssprog.stages.data import PreparedData, prepare_data
 from ssprog.stages.ensemble import (
     Trust,
@@ -88,7 +88,7 @@ def _run_stages(
     times: dict[str, float] = {}
     t0 = time.perf_counter()
     _premise(v, vs, rec)
-    rec.programming(programming_report(objective, system.x0))  # "started", until it ends
+    rec.programming(objective, system.x0)  # "started", until it ends
     data = prepared
     if data is None:
         data = prepare_data(v.data_source, system, cfg.dataset.n_val, cfg.dataset.n_test, cfg.seed)
@@ -111,7 +111,7 @@ def _run_stages(
     t3 = time.perf_counter()
     verified = _verify(cfg, v, programmed, vs, rec)
     times["time_verify_s"] = time.perf_counter() - t3
-    rec.programming(programming_report(objective, system.x0, programmed, verified))
+    rec.programming(objective, system.x0, programmed, verified)
     rec.verified(verified, programmed, {**times, "time_total_s": time.perf_counter() - t0})
     trust = _trust(cfg, v, programmed, verified, vs, rec)
     rec.figures(
@@ -126,10 +126,14 @@ def _premise(v: Validated, settings: VerifySettings, rec: RunRecorder) -> None:
     try:
         check_premise(v.system, settings)
     except NoSteadyState as err:
-        report = programming_report(
-            v.objective, v.system.x0, status=NO_STEADY_STATE, reason=str(err), premise=True
+        rec.programming(
+            v.objective,
+            v.system.x0,
+            status=NO_STEADY_STATE,
+            reason=str(err),
+            premise=True,
+            status_tag=NO_STEADY_STATE,
         )
-        rec.programming(report, NO_STEADY_STATE)
         raise
 
 
@@ -176,11 +180,10 @@ def _program(
             )
     except Exception as err:
         rec.programming(
-            programming_report(v.objective, v.system.x0, status="refused", reason=str(err)),
-            "refused",
+            v.objective, v.system.x0, status="refused", reason=str(err), status_tag="refused"
         )
         raise
-    rec.programming(programming_report(v.objective, v.system.x0, programmed))
+    rec.programming(v.objective, v.system.x0, programmed)
     rec.programmed(programmed)
     return programmed
 
@@ -198,10 +201,14 @@ def _verify(
     try:
         return verify_job(cfg, system, objective, programmed, settings)
     except NoSteadyState as err:
-        report = programming_report(
-            objective, system.x0, programmed, status=NO_STEADY_STATE, reason=str(err)
+        rec.programming(
+            objective,
+            system.x0,
+            programmed,
+            status=NO_STEADY_STATE,
+            reason=str(err),
+            status_tag=NO_STEADY_STATE,
         )
-        rec.programming(report, NO_STEADY_STATE)
         raise
 
 

@@ -87,7 +87,7 @@ class RunRecorder:
 
     def __init__(self, uri: str, run_id: str, out: Path) -> None:
         self.uri, self.run_id, self.out = uri, run_id, out
-        self._programming: dict[str, Any] | None = None
+        self._report: dict[str, Any] | None = None  # programming_report's arguments
 
     @classmethod
     @contextlib.contextmanager
@@ -212,9 +212,21 @@ class RunRecorder:
         if pyfunc:
             _log_pyfunc(path, fitted, system)
 
-    def programming(self, report: dict[str, Any], status_tag: str | None = None) -> None:
-        """Keep ``programming.json`` to write when the run ends; tag ``program_status``."""
-        self._programming = report
+    def programming(
+        self,
+        objective: Objective,
+        x0: np.ndarray,
+        programmed: Programmed | None = None,
+        verified: Verified | None = None,
+        *,
+        status_tag: str | None = None,
+        **kwargs: Any,
+    ) -> None:
+        """Keep what `programming_report` needs for ``programming.json``, written when the run
+        ends (also when it fails); tag ``program_status``."""
+        self._report = dict(
+            objective=objective, x0=x0, programmed=programmed, verified=verified, **kwargs
+        )
         if status_tag is not None:
             mlflow.set_tag("program_status", status_tag)
 
@@ -271,15 +283,17 @@ class RunRecorder:
     def _stopped(self, err: BaseException) -> None:
         """A job that stopped between the program's start and its end (training failed,
         Ctrl-C, an unexpected error): ``programming.json`` says so."""
-        report = self._programming
-        if report is not None and report.get("status") == "started":
+        args = self._report
+        if args is not None and args.get("status") is None and args.get("verified") is None:
             interrupted = isinstance(err, KeyboardInterrupt)
-            report["status"] = "interrupted" if interrupted else "failed"
-            report["reason"] = f"{type(err).__name__}: {err}"[:5000]
+            args.update(
+                status="interrupted" if interrupted else "failed",
+                reason=f"{type(err).__name__}: {err}"[:5000],
+            )
 
     def _write_programming(self) -> None:
-        if self._programming is not None:
-            mlflow.log_dict(self._programming, "programming.json")
+        if self._report is not None:
+            mlflow.log_dict(programming_report(**self._report), "programming.json")
 
 
 def _log_pyfunc(model_path: Path, fitted: Fitted, system: System) -> None:

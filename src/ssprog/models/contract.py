@@ -35,6 +35,16 @@ class TrainingSetup:
     upload_every: int = 1
 
 
+#: the estimator classes a model file may name (`registered`): loading never runs other code
+ESTIMATORS: dict[str, type] = {}
+
+
+def registered(cls: type) -> type:
+    """Class decorator: ``cls`` may be named by saved model files (`ssprog.models.serialize`)."""
+    ESTIMATORS[f"{cls.__module__}.{cls.__qualname__}"] = cls
+    return cls
+
+
 @runtime_checkable
 class Estimator(Protocol):
     """A Koopman estimator with control.

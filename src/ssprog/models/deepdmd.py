@@ -11,6 +11,7 @@ import torch
 from torch import nn
 
 from ssprog.data.trajectories import Standardizer, TrajectoryData
+from ssprog.models.contract import registered
 from ssprog.models.dictionaries import build_features
 from ssprog.models.koopman import MIXED_FORMS, KoopmanModel, mixed_features
 
@@ -93,6 +94,7 @@ def _checked_options(
     return stability_weight
 
 
+@registered
 class DeepKoopman(nn.Module):
     """Observables psi_x(z) = [z; d(z); phi_x(z)], psi_u(v) = [v; d_u(v); phi_u(v) (; 1)] (phi:
     networks) and the Koopman blocks Kx, Ku (and Kxu for mixed forms), with the paper's loss

@@ -13,7 +13,7 @@ import torch
 from torch import nn
 
 from ssprog.data.trajectories import Standardizer, TrajectoryData
-from ssprog.models.contract import ClosedForm
+from ssprog.models.contract import ClosedForm, registered
 from ssprog.models.koopman import KoopmanModel
 
 VERTEX_NOTE = (
@@ -61,6 +61,7 @@ def fit_facts(G: np.ndarray, Y: np.ndarray, W: np.ndarray) -> dict[str, float]:
     }
 
 
+@registered
 class DMDc(ClosedForm, nn.Module):
     """DMDc with optional offset (``affine``), rank truncation and the two-stage variant
     (A, c from unforced trajectories first, then B with them fixed)."""

@@ -14,7 +14,7 @@ import torch
 from torch import nn
 
 from ssprog.data.trajectories import Standardizer, TrajectoryData
-from ssprog.models.contract import ClosedForm
+from ssprog.models.contract import ClosedForm, registered
 from ssprog.models.dictionaries import StateInclusive, build_features
 from ssprog.models.dmdc import fit_facts, solve_lstsq
 from ssprog.models.koopman import KoopmanModel, mixed_features
@@ -24,6 +24,7 @@ DEFAULT_X = ({"kind": "monomials", "degree": 2},)
 DEFAULT_U = ({"kind": "monomials", "degree": 4},)
 
 
+@registered
 class EDMDc(ClosedForm, nn.Module):
     """EDMDc with dictionaries from config entries (see `build_features`).
 

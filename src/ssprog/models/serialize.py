@@ -12,15 +12,10 @@ import torch
 from torch import nn
 
 from ssprog.data.trajectories import Standardizer
-from ssprog.models.deepdmd import DeepKoopman
-from ssprog.models.dmdc import DMDc
-from ssprog.models.edmdc import EDMDc
+from ssprog.models import deepdmd, dmdc, edmdc  # noqa: F401  (they register their classes)
+from ssprog.models.contract import ESTIMATORS
 from ssprog.models.koopman import KoopmanModel
 
-#: the only classes a model file may name: a file never chooses what code runs on load
-ESTIMATORS: dict[str, type[nn.Module]] = {
-    f"{c.__module__}.{c.__qualname__}": c for c in (DeepKoopman, DMDc, EDMDc)
-}
 _PLAIN = (str, int, float, bool, type(None))
 
 
