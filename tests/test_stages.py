@@ -131,3 +131,14 @@ def test_the_run_stays_running_until_the_job_ends(store, monkeypatch):
     client = mlflow.MlflowClient(store)
     (run,) = client.search_runs([client.get_experiment_by_name("ssprog").experiment_id])
     assert run.info.status == "FINISHED"
+
+
+def test_runs_get_readable_names_that_differ(store):
+    """Without tracking.run_name a run is named by its job, and again-run jobs are numbered."""
+    job = ["experiment=tiny", "model=dmdc", f"tracking.tracking_uri={store}"]
+    for extra in ([], [], ["seed=3"], ["tracking.run_name=mine"]):
+        run_job(compose_config([*job, *extra]))
+    client = mlflow.MlflowClient(store)
+    exp = client.get_experiment_by_name("ssprog").experiment_id
+    names = sorted(r.info.run_name for r in client.search_runs([exp]))
+    assert names == ["iffl-dmdc-max-x3-s0", "iffl-dmdc-max-x3-s0-2", "iffl-dmdc-max-x3-s3", "mine"]

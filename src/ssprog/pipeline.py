@@ -41,6 +41,7 @@ from ssprog.tracking import (
     lightning_logger,
     reset_global_state,
     resolve_tracking_uri,
+    unique_run_name,
 )
 from ssprog.verification import NoSteadyState
 
@@ -70,9 +71,28 @@ def run_job(
         if cfg.get("resume"):  # checked before the run is reopened
             point = resume.fetch(uri, cfg.resume, params, out / "resume")
             resume.check_matches(point, v.estimator)
-        with RunRecorder.open(uri, exp_id, cfg, params, out, point, tags) as rec:
+        name = (
+            cfg.tracking.run_name
+            or (tags or {}).get("mlflow.runName")  # sweep children
+            or unique_run_name(uri, exp_id, job_name(cfg, v))
+        )
+        with RunRecorder.open(uri, exp_id, cfg, params, out, point, tags, name) as rec:
             resume_from = point.checkpoint if point else None
             return _run_stages(cfg, v, rec, callbacks, resume_from, prepared)
+
+
+def job_name(cfg: DictConfig, v: Validated) -> str:
+    """A run name a person can tell apart: ``<system>-<model>-<sense>-<target>-s<seed>``
+    (e.g. ``iffl-deepkoopman-max-x3-s0``; mixed form and ensemble size where set)."""
+    model = type(v.estimator).__name__.lower()
+    mixed = cfg.model.get("mixed", "none")
+    model += f"-{mixed}" if mixed not in (None, "none") else ""
+    model += f"-x{v.members}" if v.members > 1 else ""
+    p = cfg.program
+    target = {"ratio": f"{p.target}over{p.denominator}", "target_point": "point"}.get(
+        p.objective, str(p.target)
+    )
+    return f"{v.system.name}-{model}-{p.sense}-{target}-s{cfg.seed}"
 
 
 def _run_stages(

@@ -100,13 +100,14 @@ class RunRecorder:
         out: Path,
         resumed: Any = None,
         tags: Mapping[str, str] | None = None,
+        run_name: str | None = None,
     ) -> Iterator[RunRecorder]:
         """A new run (params, ``config.yaml``) or the continued run of ``resumed`` (a
         `ssprog.resume.ResumePoint`); ``programming.json`` is written once when it ends."""
         mlflow.set_tracking_uri(uri)
         with tracked_run(
             experiment_id,
-            run_name=cfg.tracking.run_name,
+            run_name=run_name or cfg.tracking.run_name,
             run_id=resumed.run_id if resumed else None,
             parent_run_id=cfg.tracking.get("parent_run_id"),
             tags=tags,

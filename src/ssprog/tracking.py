@@ -154,6 +154,23 @@ def redact_credentials(text: str) -> str:
     return _CREDENTIALS.sub(r"\1***@", text)
 
 
+def unique_run_name(uri: str, experiment_id: str, base: str) -> str:
+    """``base``, or ``base-2``, ``base-3``, ... if the experiment has runs of that name."""
+    client = MlflowClient(tracking_uri=uri)
+    taken = {
+        r.info.run_name
+        for r in client.search_runs(
+            [experiment_id], f"tags.mlflow.runName LIKE '{base}%'", max_results=50000
+        )
+    }
+    if base not in taken:
+        return base
+    k = 2
+    while f"{base}-{k}" in taken:
+        k += 1
+    return f"{base}-{k}"
+
+
 def job_params(cfg: Any) -> dict[str, str]:
     """The params a job logs: its resolved config flattened to "a.b.c" keys (without
     ``resume``), values as strings cut to MLflow's 6000 characters, credentials in URIs
