@@ -14,11 +14,19 @@ import pytest
 import torch
 from conftest import compose_config
 from hydra.utils import instantiate
+from omegaconf import OmegaConf
 from runstate import runs
 
+import ssprog.config.resources as resources_module
 import ssprog.pipeline as pipeline
 from ssprog import cli
-from ssprog.config.validate import ConfigError, estimator_node, validate
+from ssprog.config.validate import (
+    ACCEPTS_INF,
+    ConfigError,
+    check_values,
+    estimator_node,
+    validate,
+)
 from ssprog.models.serialize import load_model
 from ssprog.tracking import ensure_experiment
 
@@ -112,6 +120,14 @@ CASES = [
         ["tracking.checkpoint_every_n_epochs=-1"],
         "tracking.checkpoint_every_n_epochs: must be >= 0 (0: only at the end), got -1",
     ),
+    # issue 18: refused before any run (more in test_bad_values_are_refused_by_validate)
+    (
+        ["program.max_spectral_radius=nan"],
+        "program.max_spectral_radius: must be a finite number, got nan",
+    ),
+    (["model.width=-4"], "model.width: must be >= 1, got -4"),
+    (["tracking.experiment_name=''"], "tracking.experiment_name: must not be empty: ''"),
+    (["trainer.max_time=1:2"], "trainer.max_time: must be DD:HH:MM:SS (e.g. 00:12:00:00)"),
 ]
 
 
@@ -169,6 +185,177 @@ def test_api_callers_get_the_same_checks(tiny, store):
         with pytest.raises(ConfigError, match=message):
             pipeline.run_job(compose_config([*tiny, *overrides]))
     assert runs(store) == []
+
+
+# ---- issue 18: every bad value refused by validate, before a run exists --------------------
+
+MORE_THAN = "more than the "  # ... GiB of memory available (the machine's)
+
+# (overrides on top of the tiny job, the start of the ConfigError's text)
+VALUE_CASES = [
+    # non-finite floats, anywhere in the composed config
+    (["program.max_spectral_radius=inf"], "program.max_spectral_radius: must be a finite number"),
+    (["optimizer.lr=inf"], "optimizer.lr: must be a finite number, got inf"),
+    (["optimizer.lr=nan"], "optimizer.lr: must be a finite number, got nan"),
+    (["system.dt=inf"], "system.dt: must be a finite number, got inf"),
+    (["system.x0=[0,0,nan,0,0]"], "system.x0[2]: must be a finite number, got nan"),
+    (["system.input_high=[10,inf]"], "system.input_high[1]: must be a finite number, got inf"),
+    (
+        [
+            "program.objective=target_point",
+            "program.target_states=[x3]",
+            "program.target_values=[nan]",
+        ],
+        "program.target_values[0]: must be a finite number, got nan",
+    ),
+    (["model.lambda1=nan"], "model.lambda1: must be a finite number, got nan"),
+    (["program.verify.max_time=inf"], "program.verify.max_time: must be a finite number"),
+    (["dataset.generator.x0_high=inf"], "dataset.generator.x0_high: must be a finite number"),
+    (
+        ["model=edmdc_rbf", "model.x_observables.0.width=nan"],
+        "model.x_observables[0].width: must be a finite number, got nan",
+    ),
+    # a ratio of a state to itself
+    (
+        ["program.objective=ratio", "program.denominator=x3"],
+        "program.denominator: is the numerator program.target (x3): the ratio is 1",
+    ),
+    (
+        ["program.objective=ratio", "program.denominator=3"],
+        "program.denominator: is the numerator program.target (x3)",
+    ),
+    # out-of-range integers (and a few floats), each naming its own key
+    (["model.width=0"], "model.width: must be >= 1, got 0"),
+    (["model.depth=-1"], "model.depth: must be >= 0, got -1"),
+    (["model.n_lift_u=-1"], "model.n_lift_u: must be >= 0, got -1"),
+    (["program.verify.n_refine=-1"], "program.verify.n_refine: must be >= 0, got -1"),
+    (["program.n_best=0"], "program.n_best: must be >= 1, got 0"),
+    (["seed=-1"], "seed: must be >= 0, got -1"),
+    (["seed=4294967296"], "seed: must be <= 4294967295, got 4294967296"),
+    (["torch_threads=0"], "torch_threads: must be >= 1, got 0"),
+    (["dataset.generator.substeps=0"], "dataset.generator.substeps: must be >= 1, got 0"),
+    (["dataset.n_val=-1"], "dataset.n_val: must be >= 0, got -1"),
+    (["trainer.check_val_every_n_epoch=0"], "trainer.check_val_every_n_epoch: must be >= 1"),
+    (["trainer.devices=0"], "trainer.devices: must be a count >= 1, -1 (all), 'auto' or a list"),
+    (["trainer.devices=-3"], "trainer.devices: must be a count >= 1, -1 (all), 'auto' or a list"),
+    (["model=dmdc", "model.rank=0"], "model.rank: must be >= 1, got 0"),
+    (
+        ["model=edmdc", "model.x_observables.0.degree=0"],
+        "model.x_observables[0].degree: must be >= 1, got 0",
+    ),
+    (["scheduler=plateau", "scheduler.factor=1.5"], "scheduler.factor: must be < 1, got 1.5"),
+    # settings that used to fail only inside the run
+    (["trainer.max_time=abc"], "trainer.max_time: must be DD:HH:MM:SS (e.g. 00:12:00:00)"),
+    (["trainer.max_time=00:00:00:00"], "trainer.max_time: must be longer than 0"),
+    (["trainer.accelerator=tpu_nope"], "trainer.accelerator: unknown 'tpu_nope' (known: auto,"),
+    (
+        ["dataset.generator.x0_low=5", "dataset.generator.x0_high=1"],
+        "dataset.generator.x0_low=5.0 is above dataset.generator.x0_high=1.0",
+    ),
+    (
+        ["dataset.generator.x0_low=[0,0,9,0,0]", "dataset.generator.x0_high=[1,1,1,1,1]"],
+        "dataset.generator.x0_low[2]=9.0 is above dataset.generator.x0_high[2]=1.0",
+    ),
+    (
+        ["dataset.generator.x0_low=abc"],
+        "dataset.generator.x0_low: must be a number or a list of 5 numbers (one per state)",
+    ),
+    (
+        ["dataset=ramp_inputs", "dataset.generator.tau_low=500", "dataset.generator.tau_high=100"],
+        "dataset.generator.tau_low: 500.0 is above dataset.generator.tau_high=100.0",
+    ),
+    (["system.params.k1=-1"], "system.params.k1: must be >= 0, got -1.0"),
+    (
+        ["dataset.generator.n_trajectories=1000000000", "dataset.n_val=2", "dataset.n_test=4"],
+        "dataset.generator: 1000000000 trajectories x 30 samples x 7 states and inputs x 8 bytes"
+        f" = 1.53 TiB, {MORE_THAN}",
+    ),
+    (
+        ["program.verify.true_grid=1000000"],
+        "program.verify.true_grid: 1000000^2 = 1000000000000 grid points x 7 states and inputs"
+        f" x 8 bytes = 50.9 TiB, {MORE_THAN}",
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    "overrides, message", VALUE_CASES, ids=[" ".join(c[0]) for c in VALUE_CASES]
+)
+def test_bad_values_are_refused_by_validate(overrides, message, tiny):
+    with pytest.raises(ConfigError) as exc:
+        validate(compose_config([*tiny, *overrides]))
+    assert str(exc.value).startswith(message), exc.value
+
+
+def test_non_finite_check_walks_every_key_and_spares_documented_inf():
+    """The walk sees nested lists of dicts; only keys in ACCEPTS_INF may be inf (never NaN)."""
+    cfg = OmegaConf.create({"a": [{"b": [1.0, float("-inf")]}]})
+    with pytest.raises(ConfigError, match=r"^a\[0\]\.b\[1\]: must be a finite number, got -inf"):
+        check_values(cfg)
+    assert "search.timeout_s" in ACCEPTS_INF
+    check_values(OmegaConf.create({"search": {"timeout_s": float("inf")}}))
+    with pytest.raises(ConfigError, match=r"^search.timeout_s: must be a finite number, got nan"):
+        check_values(OmegaConf.create({"search": {"timeout_s": float("nan")}}))
+
+
+def test_an_interpolated_key_is_named_by_its_source(tiny):
+    """scheduler.T_max is ${trainer.max_epochs}: the error names the key the user set."""
+    with pytest.raises(ConfigError, match=r"^trainer.max_epochs: must be >= 1, got 0"):
+        validate(compose_config([*tiny, "trainer.max_epochs=0"]))
+
+
+@pytest.mark.parametrize("name", ["gpu", "cuda", "mps"])
+def test_an_accelerator_this_machine_lacks_is_refused(name, tiny):
+    from lightning.pytorch.accelerators import CUDAAccelerator, MPSAccelerator
+
+    here = {"gpu": CUDAAccelerator.is_available() or MPSAccelerator.is_available()}
+    here |= {"cuda": CUDAAccelerator.is_available(), "mps": MPSAccelerator.is_available()}
+    if here[name]:
+        pytest.skip(f"this machine has {name}")
+    with pytest.raises(ConfigError) as exc:
+        validate(compose_config([*tiny, f"trainer.accelerator={name}"]))
+    assert str(exc.value) == (
+        f"trainer.accelerator: {name!r} is not available on this machine (use auto or cpu)"
+    )
+    # a closed-form model is not trained by Lightning: its trainer settings are not used
+    validate(compose_config([*tiny, "model=dmdc", f"trainer.accelerator={name}"]))
+
+
+def test_more_devices_than_the_machine_has_are_refused(tiny, monkeypatch):
+    from lightning.pytorch.accelerators import CUDAAccelerator
+
+    monkeypatch.setattr(CUDAAccelerator, "is_available", staticmethod(lambda: True))
+    monkeypatch.setattr(CUDAAccelerator, "auto_device_count", staticmethod(lambda: 1))
+    validate(compose_config([*tiny, "trainer.accelerator=cuda", "trainer.devices=1"]))
+    for devices, shown in (("2", "2"), ("[0,3]", "[0, 3]")):
+        cfg = compose_config([*tiny, "trainer.accelerator=cuda", f"trainer.devices={devices}"])
+        with pytest.raises(ConfigError) as exc:
+            validate(cfg)
+        assert str(exc.value) == (
+            f"trainer.devices: asks for {shown} but this machine has 1 cuda device(s)"
+        )
+
+
+def test_cpu_devices_are_a_count_of_processes(tiny):
+    for devices in ("-1", "[0,1]"):
+        cfg = compose_config([*tiny, "trainer.accelerator=cpu", f"trainer.devices={devices}"])
+        with pytest.raises(ConfigError, match="^trainer.devices: on the CPU, must be a count"):
+            validate(cfg)
+
+
+def test_memory_estimate_is_checked_against_the_memory_available(tiny, monkeypatch):
+    """The tiny job's data: 12 trajectories x 30 samples x 7 columns x 8 bytes = 20160 bytes
+    (its grids are smaller); with that much memory it passes, with a byte less it is refused."""
+    assert (resources_module.available_memory() or 0) > 2**20  # this machine reports its memory
+    monkeypatch.setattr(resources_module, "available_memory", lambda: 20160)
+    validate(compose_config(tiny))
+    monkeypatch.setattr(resources_module, "available_memory", lambda: 20159)
+    with pytest.raises(ConfigError) as exc:
+        validate(compose_config(tiny))
+    assert str(exc.value) == (
+        "dataset.generator: 12 trajectories x 30 samples x 7 states and inputs x 8 bytes "
+        "= 19.7 KiB, more than the 19.7 KiB of memory available"
+    )
 
 
 # ---- the tracking store ------------------------------------------------------------------------

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from types import SimpleNamespace
 
 import mlflow
 import numpy as np
@@ -15,9 +16,10 @@ from conftest import compose_config
 from ssprog.config.validate import ConfigError, validate
 from ssprog.data import step_inputs
 from ssprog.pipeline import run_job
+from ssprog.programming.objectives import TargetPoint, TargetState
 from ssprog.programming.solve import ProgramResult
 from ssprog.stages.data import prepare_data
-from ssprog.stages.ensemble import bootstrap, u_star_trust
+from ssprog.stages.ensemble import bootstrap, ensemble_facts, u_star_trust
 from ssprog.stages.program import Programmed
 from ssprog.systems import IFFL
 
@@ -111,6 +113,22 @@ def test_bootstrap_resamples_the_training_trajectories_only():
 def _programmed(robust=None, **solution) -> Programmed:
     result = ProgramResult(np.zeros(2), np.zeros(5), 0.0, [])
     return Programmed(ss_map=None, facts={}, result=result, solution=solution, robust=robust)
+
+
+def test_interval_width_of_a_distance_objective_is_relative_to_the_target():
+    robust = SimpleNamespace(
+        interval=(0.0, 0.5),
+        j_mean=1e-9,  # the members reach the target almost exactly: J near 0
+        j_std=0.2,
+        member_j=np.zeros(3),
+        member_u_star=np.zeros((3, 2)),
+        u_star=np.zeros(2),
+    )
+    system = IFFL()
+    point = ensemble_facts(robust, system, TargetPoint([0, 1], [3.0, 4.0]))
+    assert point["u_star_interval_rel_width"] == pytest.approx(0.5 / 25)
+    state = ensemble_facts(robust, system, TargetState(3))
+    assert state["u_star_interval_rel_width"] == pytest.approx(0.5 / 1e-9)
 
 
 def test_trust_names_its_reasons():

@@ -86,6 +86,19 @@ def test_most_disputed_skips_tried_inputs():
     assert got.tolist() == [[5.0, 5.0], [10.0, 10.0]]
 
 
+def test_exploration_stays_within_its_radius_of_u_star():
+    system = _iffl()
+    u_star = np.array([2.4, 10.0])
+    low, high = design.local_box(system, u_star, 0.1)
+    assert low.tolist() == [1.4, 9.0] and high.tolist() == [3.4, 10.0]
+    cand = design.sobol_inputs(system, 64, seed=0, box=(low, high))
+    assert ((cand >= low) & (cand <= high)).all() and np.ptp(cand[:, 0]) > 1.5
+    whole = design.local_box(system, u_star, 1.0)  # radius 1: the whole box, as before
+    assert np.array_equal(
+        design.sobol_inputs(system, 8, seed=0, box=whole), design.sobol_inputs(system, 8, seed=0)
+    )
+
+
 def test_the_loop_app_selects_the_loop_group():
     assert with_loop_group(["seed=1"]) == ["loop=default", "seed=1"]
     assert with_loop_group(["loop=default", "seed=1"]) == ["loop=default", "seed=1"]

@@ -57,6 +57,16 @@ def test_round_trip_is_exact(csv_file, iffl):
     np.testing.assert_array_equal(back.U, data.U)
 
 
+def _cell(column, row, value):
+    """An edit writing ``value`` (any type) into one cell."""
+
+    def edit(df):
+        df[column] = df[column].astype(object)
+        df.loc[row, column] = value
+
+    return edit
+
+
 def _broken(path, tmp_path, edit):
     df = pd.read_csv(path)
     edit(df)
@@ -74,6 +84,25 @@ def _broken(path, tmp_path, edit):
         (lambda df: df.loc.__setitem__((3, "time"), 0.0), "not increasing"),
         (lambda df: df.__setitem__("time", df["time"] * 2), "not sampled every system.dt=0.2"),
         (lambda df: df.drop(index=[0], inplace=True), "differ in length"),
+        # issue 18: every row is used or named, a bad cell is named with its row
+        (
+            _cell("trajectory", slice(90, 119), ""),  # trajectory 3 loses its id
+            r"30 row\(s\) without a 'trajectory' id \(first: data row 92\)",
+        ),
+        (
+            _cell("x1", 6, "1,5"),
+            r"'1,5' in column 'x1' \(data row 8\) is not a number \(decimal commas are not read",
+        ),
+        (_cell("time", 6, "abc"), r"'abc' in column 'time' \(data row 8\) is not a number$"),
+        (
+            _cell("x1", 6, 1e300),
+            r"value 1e\+300 in column 'x1' \(data row 8\) is too large \(\|value\| > 1e\+18",
+        ),
+        (
+            lambda df: df.drop(index=df.index[df["time"] > 0], inplace=True),
+            "trajectory 0 has 1 sample; at least 2 are needed",
+        ),
+        (lambda df: df.drop(index=df.index, inplace=True), r"no data rows \(only a header\)$"),
     ],
 )
 def test_bad_files_are_named_with_the_problem(csv_file, tmp_path, iffl, edit, message):
@@ -90,6 +119,25 @@ def test_missing_or_unreadable_file(tmp_path, iffl):
     (tmp_path / "empty.csv").write_text("")
     with pytest.raises(DataFileError, match="not a readable CSV"):
         read_trajectories_csv(iffl, tmp_path / "empty.csv")
+
+
+def test_a_directory_or_semicolons_are_named(tmp_path, csv_file, iffl):
+    with pytest.raises(DataFileError, match="is a directory, not a data file$"):
+        read_trajectories_csv(iffl, tmp_path)
+    _, path = csv_file
+    semi = tmp_path / "semicolons.csv"
+    pd.read_csv(path).to_csv(semi, sep=";", index=False)
+    with pytest.raises(DataFileError, match=r"missing columns .* looks ';'-separated"):
+        read_trajectories_csv(iffl, semi)
+
+
+def test_a_text_cell_is_a_config_error_not_a_traceback(csv_file, tmp_path, small):
+    """It used to escape validation as pandas' ValueError."""
+    _, path = csv_file
+    bad = _broken(path, tmp_path, _cell("time", 6, "abc"))
+    cfg = compose_config([*small, "dataset=csv", f"dataset.generator.path={bad}"])
+    with pytest.raises(ConfigError, match=r"^dataset.generator.path: .*'abc' in column 'time'"):
+        validate(cfg)
 
 
 def test_bad_file_fails_validation_before_any_run(csv_file, tmp_path, small):

@@ -43,7 +43,8 @@ def test_joblib_sweep_nests_children_reuses_workers_cleanly_and_reports(
     store, tmp_path, monkeypatch
 ):
     # job 0 fails (unstable model refused); jobs 1 and 2 are the same job, and with two
-    # workers job 2 necessarily runs in a worker that already ran a job
+    # workers job 2 necessarily runs in a worker that already ran a job; every job trains
+    # (no shared fit), so state left in a reused worker would show
     code = run_ssprog(
         [
             "-m",
@@ -51,6 +52,7 @@ def test_joblib_sweep_nests_children_reuses_workers_cleanly_and_reports(
             f"tracking.tracking_uri={store}",
             "hydra/launcher=parallel",
             f"hydra.sweep.dir={tmp_path / 'sweep'}",
+            "++hydra.callbacks.sweep_tracking.reuse_models=false",
             "program.max_spectral_radius=1e-6,1.0,1.0",
         ],
         monkeypatch,
@@ -69,6 +71,7 @@ def test_joblib_sweep_nests_children_reuses_workers_cleanly_and_reports(
     m1, m2 = (by_job[j].data.metrics for j in (1, 2))
     assert m1["test_multistep_rel_err"] == m2["test_multistep_rel_err"]
     assert {k.data.params["torch_threads"] for k in kids} == {"1"}
+    assert not any("model_reused_from" in k.data.tags for k in kids)
     assert by_job[1].info.run_name == "program.max_spectral_radius=1.0"
     # the report on the parent
     client = mlflow.MlflowClient(store)

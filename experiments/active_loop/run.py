@@ -35,23 +35,36 @@ COMMON = [
 ]
 
 
-def overrides(seed: int, strategy: str, store: Path) -> list[str]:
+def overrides(seed: int, strategy: str, store: Path, extra: list[str]) -> list[str]:
     """The loop's command-line overrides (``ssprog-loop`` adds ``loop=default``)."""
     uri = f"sqlite:///{store / 'mlflow.db'}"
-    return [*COMMON, f"loop.strategy={strategy}", f"seed={seed}", f"tracking.tracking_uri={uri}"]
+    return [
+        *COMMON,
+        *extra,
+        f"loop.strategy={strategy}",
+        f"seed={seed}",
+        f"tracking.tracking_uri={uri}",
+    ]
 
 
 def run(
-    seeds: list[int], store: Path, strategies: tuple[str, ...], out: Path = HERE / "results.csv"
+    seeds: list[int],
+    store: Path,
+    strategies: tuple[str, ...],
+    out: Path = HERE / "results.csv",
+    extra: list[str] | None = None,
+    label: str | None = None,
 ) -> pd.DataFrame:
-    """Every loop, one after another; the rows so far are written after each."""
+    """Every loop, one after another; the rows so far are written after each (``label``
+    names the strategy column where ``extra`` overrides make a variant of a strategy)."""
     rows = []
     for seed in seeds:
         for strategy in strategies:
-            ov = overrides(seed, strategy, store)
+            ov = overrides(seed, strategy, store, list(extra or []))
             print("ssprog-loop " + " ".join(ov), flush=True)
             res = run_loop(compose_job(["loop=default", *ov]))
-            rows += [{"seed": seed, "strategy": strategy, **asdict(r)} for r in res.rows]
+            name = label or strategy
+            rows += [{"seed": seed, "strategy": name, **asdict(r)} for r in res.rows]
             pd.DataFrame(rows).to_csv(out, index=False)
     return pd.DataFrame(rows)
 
@@ -78,10 +91,10 @@ def figure(df: pd.DataFrame, path: Path) -> None:
     """Regret and steady-state error vs experiments: seed mean, band over the seeds."""
     from ssprog.plotting import plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), layout="constrained")
     for ax, col, title in (
-        (axes[0], "regret", "x3 regret at u*"),
-        (axes[1], "ss_err", "model steady-state rel. error at u*"),
+        (axes[0], "regret", "x3 regret of u* on the true IFFL"),
+        (axes[1], "ss_err", "model's steady-state rel. error at u*"),
     ):
         for s, d in df.groupby("strategy"):
             g = d.groupby("n_experiments")[col]
@@ -90,9 +103,9 @@ def figure(df: pd.DataFrame, path: Path) -> None:
             ax.fill_between(n, g.min().clip(lower=1e-5), g.max().clip(lower=1e-5), alpha=0.2)
         ax.set_yscale("log")
         ax.set_xlabel("experiments added")
+        ax.set_ylabel(f"{col.replace('_', ' ')} (seed mean; band: min-max)")
         ax.set_title(title)
     axes[0].legend()
-    fig.tight_layout()
     fig.savefig(path, dpi=110)
 
 
@@ -102,6 +115,10 @@ def main() -> None:
     p.add_argument("--store", type=Path, default=Path("/work/scratch/loop"))
     p.add_argument("--strategies", nargs="+", default=list(STRATEGIES))
     p.add_argument("--report-only", action="store_true", help="table + figure of --results")
+    p.add_argument(
+        "--set", nargs="*", default=[], help="more overrides, e.g. loop.explore_radius=0.1"
+    )
+    p.add_argument("--label", help="the strategy column's name for a --set variant")
     p.add_argument(
         "--results",
         type=Path,
@@ -116,7 +133,7 @@ def main() -> None:
     df = (
         pd.concat([pd.read_csv(f) for f in a.results], ignore_index=True)
         if a.report_only
-        else run(a.seeds, a.store, tuple(a.strategies), a.results[0])
+        else run(a.seeds, a.store, tuple(a.strategies), a.results[0], a.set, a.label)
     )
     (HERE / "table.md").write_text(table(df))
     figure(df, HERE / "regret_vs_experiments.png")

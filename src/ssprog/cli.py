@@ -25,12 +25,15 @@ def _app(cfg: DictConfig) -> float:
 
     from ssprog.config.validate import ConfigError
     from ssprog.pipeline import run_job
+    from ssprog.sweeps.reuse import cache_from_env
     from ssprog.sweeps.tags import hydra_job_tags
 
     logging.getLogger("lightning.pytorch").propagate = False  # it has its own handler
     warnings.filterwarnings("ignore", message=".*LeafSpec.*")
+    multirun = HydraConfig.get().mode == RunMode.MULTIRUN
+    reuse = cache_from_env() if multirun else None  # sweeps over objectives: one fit per config
     try:
-        return run_job(cfg, tags=hydra_job_tags(cfg))  # the job's overrides, for sweep reports
+        return run_job(cfg, tags=hydra_job_tags(cfg), reuse=reuse)  # overrides: sweep reports
     except (ConfigError, ConnectionError) as err:
         print(f"ssprog: error: {one_line(err)}", file=sys.stderr)
         if HydraConfig.get().mode == RunMode.MULTIRUN:

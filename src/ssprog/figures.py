@@ -7,7 +7,7 @@ from matplotlib.figure import Figure
 
 from ssprog import plotting
 from ssprog.models.koopman import KoopmanModel
-from ssprog.programming.objectives import Objective
+from ssprog.programming.objectives import Objective, Ratio, TargetPoint, TargetState
 from ssprog.simulate import rk4
 from ssprog.stages.data import PreparedData
 from ssprog.stages.evaluate import Evaluation
@@ -18,12 +18,65 @@ from ssprog.systems.base import System
 FILES = {"median": "prediction_vs_truth.png", "worst": "prediction_worst.png"}
 
 
+def _unit(system: System, indices: list[int]) -> str:
+    """The states' common unit, or "mixed units"."""
+    units = {system.state_unit(i) for i in indices}
+    return units.pop() if len(units) == 1 else "mixed units"
+
+
+def objective_labels(objective: Objective, system: System) -> dict[str, str]:
+    """Labels of an objective in the system's state names and units: ``goal`` (what is
+    sought), ``quantity`` (J's name), ``steady`` (J at the steady state, with unit) and
+    ``trace`` (J along a trajectory, with unit)."""
+    verb = {"max": "maximise", "min": "minimise"}.get(objective.sense, objective.sense)
+    names = system.state_names
+    if isinstance(objective, TargetState):
+        i = objective.index
+        name, unit = names[i], system.state_unit(i)
+        desc = system.state_descriptions[i] if i < len(system.state_descriptions) else ""
+        full = f"{name} [{desc}]" if desc else name
+        return {
+            "goal": f"{verb} the steady state of {full}",
+            "quantity": full,
+            "steady": f"steady-state {full} ({unit})",
+            "trace": f"{name}(t) ({unit})",
+        }
+    if isinstance(objective, Ratio):
+        a, b = names[objective.num], names[objective.den]
+        return {
+            "goal": f"{verb} the steady-state ratio {a}/{b}",
+            "quantity": f"{a}/{b}",
+            "steady": f"steady-state {a}/{b} (ratio)",
+            "trace": f"{a}(t)/{b}(t) (ratio)",
+        }
+    if isinstance(objective, TargetPoint):
+        idx = objective.indices
+        point = ", ".join(
+            f"{names[i]} = {v:g}" for i, v in zip(idx, objective.target.tolist(), strict=True)
+        )
+        unit = _unit(system, idx)
+        sq = f"{unit}²" if unit != "mixed units" else unit
+        what = "squared distance" if np.all(objective.weights == 1) else "weighted sq. distance"
+        return {
+            "goal": f"reach {point}",
+            "quantity": f"{what} to the target",
+            "steady": f"steady-state {what} to the target ({sq})",
+            "trace": f"{what} to the target at time t ({sq})",
+        }
+    text = objective.describe()
+    return {"goal": text, "quantity": text, "steady": f"steady-state {text}", "trace": text}
+
+
 def evaluation_figures(
     system: System, data: PreparedData, ev: Evaluation, model: KoopmanModel
 ) -> dict[str, Figure]:
     """Paper Fig. 1 (median and worst test trajectory), error by input, spectrum of Kx."""
     test, errs = data.test, ev.errors
     tgrid = np.arange(test.X.shape[1]) * system.dt
+    desc = system.state_descriptions
+    legend = [
+        f"{name} {desc[i]}" if i < len(desc) else name for i, name in enumerate(system.state_names)
+    ]
     figs = {}
     for label, k in ev.median_and_worst().items():
         title = (
@@ -31,7 +84,13 @@ def evaluation_figures(
             f"(mean over test: {errs.mean():.2%})"
         )
         figs[FILES[label]] = plotting.prediction_figure(
-            tgrid, test.X[k], ev.pred[k], system.state_names, title
+            tgrid,
+            test.X[k],
+            ev.pred[k],
+            legend,
+            title,
+            time_label=f"time ({system.time_unit})",
+            value_label=f"state ({_unit(system, list(range(system.n_states)))})",
         )
     figs["error_by_input.png"] = plotting.error_by_input_figure(
         test.U.mean(1),
@@ -39,7 +98,7 @@ def evaluation_figures(
         ev.outside,
         data.train.U.mean(1),
         data.val.U.mean(1),
-        system.input_names,
+        [system.input_label(j) for j in range(system.n_inputs)],
     )
     figs["eigenvalues.png"] = plotting.eigenvalue_figure(model.eigenvalues())
     return figs
@@ -64,16 +123,27 @@ def program_figures(
         n_fig,
     )
     t = np.arange(n_fig + 1) * system.dt
-    name, j_traj = objective.describe(), objective.value(traj)
+    lab, j_traj = objective_labels(objective, system), objective.value(traj)
+    inputs = [system.input_label(j) for j in range(system.n_inputs)]
     figs = {
         "target_under_u_star.png": plotting.target_response_figure(
-            t, j_traj[0], j_traj[1:], name, u_star
+            t,
+            j_traj[0],
+            j_traj[1:],
+            lab["quantity"],
+            u_star,
+            time_label=f"time ({system.time_unit})",
+            value_label=lab["trace"],
+            title=f"true {lab['quantity']} under u* and under {len(u_rand)} random inputs "
+            f"(goal: {lab['goal']})",
         )
     }
     if system.n_inputs >= 2:
         opt = verified.optimum
         grid = opt.grid_u
+        where = f"over ({system.input_names[0]}, {system.input_names[1]})"
         if system.n_inputs > 2:  # slice through u* over the first two inputs
+            where += ", the other inputs at u*"
             grid = np.column_stack([grid[:, :2], np.tile(u_star[2:], (len(grid), 1))])
         true_j = np.where(opt.grid_ok, objective.value(opt.grid_x), np.nan)
         pred_j = objective.value(programmed.ss_map.numpy(grid))
@@ -86,10 +156,22 @@ def program_figures(
                 programmed.robust.member_u_star,
                 u_star,
                 opt.u,
-                system.input_names,
-                name,
+                inputs,
+                lab["steady"],
+                title=f"{len(J)}-member ensemble: predicted {lab['quantity']} {where} "
+                f"(goal: {lab['goal']})",
             )
         figs["steady_state_landscape.png"] = plotting.landscape_figure(
-            grid, true_j, pred_j, u_star, opt.u, system.input_names, name, u_train
+            grid,
+            true_j,
+            pred_j,
+            u_star,
+            opt.u,
+            inputs,
+            lab["steady"],
+            u_train,
+            title=f"steady-state {lab['quantity']} {where}, true and predicted "
+            f"(goal: {lab['goal']})",
+            sqrt_scale=isinstance(objective, TargetPoint),
         )
     return figs

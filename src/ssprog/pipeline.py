@@ -9,6 +9,7 @@ import tempfile
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import lightning as L
 import numpy as np
@@ -16,6 +17,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from ssprog import figures, resume
 from ssprog.config.validate import Validated, estimator_node, validate
+from ssprog.config.values import check_values
 from ssprog.models.contract import Estimator, TrainingSetup
 from ssprog.models.koopman import KoopmanModel
 from ssprog.optimum_cache import verify_job
@@ -45,6 +47,9 @@ from ssprog.tracking import (
 )
 from ssprog.verification import NoSteadyState
 
+if TYPE_CHECKING:
+    from ssprog.sweeps.reuse import ModelCache
+
 log = logging.getLogger("ssprog")
 NO_STEADY_STATE = "no steady state reached"
 
@@ -54,12 +59,15 @@ def run_job(
     tags: Mapping[str, str] | None = None,
     callbacks: Sequence[L.Callback] = (),
     prepared: PreparedData | None = None,
+    reuse: ModelCache | None = None,
 ) -> float:
     """Run one configured job; returns the test multi-step error (for sweeps).
 
     ``tags`` go on the run (sweeps: the job's overrides); ``callbacks`` join the Lightning
     Trainer's (search: pruning); ``prepared`` replaces the data stage (``ssprog-loop``: the
-    data of a round)."""
+    data of a round); ``reuse`` (sweeps over objectives) shares one fit among the jobs with
+    the same training config."""
+    check_values(cfg)  # a bad seed or thread count is named before it is used
     reset_global_state(cfg.seed, cfg.torch_threads)  # before the estimator's weights are drawn
     v = validate(cfg)
     uri = resolve_tracking_uri(cfg.tracking.tracking_uri)
@@ -78,7 +86,7 @@ def run_job(
         )
         with RunRecorder.open(uri, exp_id, cfg, params, out, point, tags, name) as rec:
             resume_from = point.checkpoint if point else None
-            return _run_stages(cfg, v, rec, callbacks, resume_from, prepared)
+            return _run_stages(cfg, v, rec, callbacks, resume_from, prepared, reuse)
 
 
 def job_name(cfg: DictConfig, v: Validated) -> str:
@@ -102,6 +110,7 @@ def _run_stages(
     callbacks: Sequence[L.Callback],
     resume_from: Path | None,
     prepared: PreparedData | None = None,
+    reuse: ModelCache | None = None,
 ) -> float:
     system, objective = v.system, v.objective
     vs = VerifySettings.from_mapping(cfg.program.verify)
@@ -115,13 +124,16 @@ def _run_stages(
     rec.split(data)
     times["time_data_s"] = time.perf_counter() - t0
     t1 = time.perf_counter()
-    members = _fit_members(cfg, v, data, rec, callbacks, resume_from)
-    times["time_fit_s"] = time.perf_counter() - t1
     kwargs = {
         k: x
         for k, x in OmegaConf.to_container(estimator_node(cfg.model)).items()
         if not k.startswith("_")
     }
+    if reuse is None or resume_from is not None:
+        members = _fit_members(cfg, v, data, rec, callbacks, resume_from)
+    else:
+        members = _fit_or_reuse(cfg, v, data, rec, callbacks, reuse, kwargs)
+    times["time_fit_s"] = time.perf_counter() - t1
     for k, fitted in enumerate(members):
         rec.model(fitted, data, kwargs, system, cfg.tracking.log_model and k == 0, member=k)
     ev = _evaluate(system, [f.model for f in members], data, rec)
@@ -203,6 +215,7 @@ def _program(
             v.objective, v.system.x0, status="refused", reason=str(err), status_tag="refused"
         )
         raise
+    programmed.plausibility = v.system.plausibility(programmed.result.x_pred)
     rec.programming(v.objective, v.system.x0, programmed)
     rec.programmed(programmed)
     return programmed
@@ -270,6 +283,35 @@ def _fit_members(
     for k in range(1, v.members):
         L.seed_everything(cfg.seed + k, workers=True, verbose=False)  # its initial weights
         members.append(_fit(cfg, v, v.new_estimator(), part(k), rec, (), None, k))
+    return members
+
+
+def _fit_or_reuse(
+    cfg: DictConfig,
+    v: Validated,
+    data: PreparedData,
+    rec: RunRecorder,
+    callbacks: Sequence[L.Callback],
+    reuse: ModelCache,
+    kwargs: Mapping[str, Any],
+) -> list[Fitted]:
+    """The fit stage of a sweep job: the models of an earlier job with the same training
+    config (its fit's metrics logged here too, tag ``model_reused_from``), else trained here
+    and stored for the later ones; jobs with the same key wait while one trains."""
+    from ssprog.sweeps import tags as T
+    from ssprog.sweeps.reuse import KEY_TAG
+
+    with reuse.entry(cfg) as entry:
+        rec.tags({KEY_TAG: entry.key})
+        if not entry.found:
+            members = _fit_members(cfg, v, data, rec, callbacks, None)
+            entry.store(members, kwargs, v.system, rec.uri, rec.run_id)
+            return members
+        members, trained_by = entry.load(rec.uri, rec.run_id)
+    rec.tags({T.REUSED: trained_by})
+    log.info("model reused from run %s (same training config)", trained_by)
+    if v.estimator.iterative:
+        rec.training_curves()
     return members
 
 

@@ -12,7 +12,6 @@ from typing import Any
 import matplotlib.pyplot as plt
 import mlflow
 import numpy as np
-import torch
 from matplotlib.figure import Figure
 from omegaconf import DictConfig, OmegaConf
 
@@ -62,6 +61,8 @@ def programming_report(
         )
         if programmed.note:
             out["model_note"] = programmed.note
+        if programmed.plausibility is not None:  # negative / out-of-bounds predicted states
+            out["plausibility"] = programmed.plausibility
         if programmed.robust is not None:  # every member's u* and the interval at u*
             out["ensemble"] = programmed.robust.to_dict()
     if verified is not None:
@@ -272,14 +273,24 @@ class RunRecorder:
 
     def summary(
         self, test_error: float, programmed: Programmed, verified: Verified, trust: Trust
-    ) -> None:
-        """What the run found, in one line on the console and as the run's description."""
-        line = (
-            f"test error {test_error:.2%} | u* {np.round(programmed.u_star, 4).tolist()} | "
-            f"regret {verified.regret:.3%} | u* trust: {trust.tag()}"
+    ) -> str:
+        """What the run found, a few lines on the console (`summary_lines`) and the same as the
+        run's description in markdown (tag ``mlflow.note.content``); returns the console text."""
+        run = mlflow.get_run(self.run_id)
+        rows = summary_lines(
+            test_error,
+            programmed,
+            verified,
+            trust,
+            run_id=self.run_id,
+            run_name=run.info.run_name or "",
+            experiment_id=run.info.experiment_id,
+            uri=redact_credentials(self.uri),
         )
-        mlflow.set_tag("mlflow.note.content", f"{line}\n\nrun {self.run_id} in {self.uri}")
-        log.info("%s | run %s", line, self.run_id)
+        mlflow.set_tag("mlflow.note.content", summary_markdown(rows))
+        text = summary_text(rows)
+        log.info("%s", text)
+        return text
 
     def _stopped(self, err: BaseException) -> None:
         """A job that stopped between the program's start and its end (training failed,
@@ -297,27 +308,132 @@ class RunRecorder:
             mlflow.log_dict(programming_report(**self._report), "programming.json")
 
 
-def _log_pyfunc(model_path: Path, fitted: Fitted, system: System) -> None:
-    """Log the model as an MLflow pyfunc (models from code) with an input/params signature."""
-    import pandas as pd
-    from mlflow.models import infer_signature
+#: where ``mlflow ui`` serves by default
+UI_ADDRESS = "http://127.0.0.1:5000"
 
+
+def ui_links(uri: str, experiment_id: str, run_id: str) -> tuple[str | None, str]:
+    """The command that serves the store ``uri`` in the MLflow UI (None for a tracking
+    server, which serves itself) and the run's address in that UI."""
+    server = uri.startswith(("http://", "https://"))
+    base = uri.rstrip("/") if server else UI_ADDRESS
+    command = None if server else f"mlflow ui --backend-store-uri {uri}"
+    return command, f"{base}/#/experiments/{experiment_id}/runs/{run_id}"
+
+
+def _vector(u: Any) -> str:
+    return str(np.round(np.asarray(u, float), 4).tolist())
+
+
+def summary_lines(
+    test_error: float,
+    programmed: Programmed,
+    verified: Verified,
+    trust: Trust,
+    *,
+    run_id: str,
+    run_name: str,
+    experiment_id: str,
+    uri: str,
+) -> list[tuple[str, str]]:
+    """The end-of-run summary as (label, text) rows: status, test error, u* (at a vertex or on
+    bounds), predicted vs true objective (ensembles: the members' interval), regret, trust
+    (`Trust` verdict and reasons, e.g. u* outside the training inputs' hull; relift gap),
+    plausibility of the predicted steady state, the run and how to open it."""
+    p, v, s = programmed.result, verified, programmed.solution
+    where = []
+    if p.at_vertex:
+        where.append("a vertex of the input box")
+    elif p.active_bounds:
+        where.append(f"on the bounds {', '.join(map(str, p.active_bounds))}")
+    objective = f"predicted {p.j_pred:.5g}, true {v.j_star:.5g}"
+    if programmed.robust is not None:
+        lo, hi = programmed.robust.interval
+        objective += f" (members' interval [{lo:.5g}, {hi:.5g}])"
+    trust_text = trust.tag()
+    if s.get("relift_gap") is not None:
+        trust_text += f"; relift gap {float(s['relift_gap']):.2g}"
+    flags = programmed.plausibility or {}
+    bad = [f"{k.replace('_', ' ')}: {', '.join(n)}" for k, n in flags.items() if n]
+    plausible = "; ".join(bad) if bad else "ok (no negative or out-of-bounds predicted state)"
+    if programmed.plausibility is None:
+        plausible = "not checked"
+    command, url = ui_links(uri, experiment_id, run_id)
+    rows = [
+        ("status", f"finished, program ok ({run_name})" if run_name else "finished, program ok"),
+        ("test error", f"{test_error:.2%} (mean multi-step relative error, test trajectories)"),
+        ("u*", _vector(p.u_star) + (f" ({'; '.join(where)})" if where else "")),
+        ("objective", objective),
+        (
+            "regret",
+            f"{v.regret:.3%} (true optimum {v.optimum.value:.5g} at {_vector(v.optimum.u)})",
+        ),
+        ("trust", trust_text),
+        ("plausibility", plausible),
+        ("run", f"{run_id} in {uri}"),
+    ]
+    if command is not None:
+        rows.append(("open", command))
+    rows.append(("url", url))
+    return rows
+
+
+def summary_text(rows: list[tuple[str, str]]) -> str:
+    """The summary rows as aligned console lines under a heading."""
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(["run summary", *(f"  {k:<{width}}  {t}" for k, t in rows)])
+
+
+def summary_markdown(rows: list[tuple[str, str]]) -> str:
+    """The summary rows as a markdown list (the run's description in the MLflow UI)."""
+    out = ["**ssprog run summary**", ""]
+    for k, t in rows:
+        text = f"`{t}`" if k == "open" else f"[{t}]({t})" if k == "url" else t
+        out.append(f"- **{k}**: {text}")
+    return "\n".join(out)
+
+
+def _log_pyfunc(model_path: Path, fitted: Fitted, system: System) -> None:
+    """Log the model as an MLflow pyfunc (models from code) with a declared signature (float
+    inputs, integer ``case`` / ``step`` outputs, ``n_steps``). The ssprog source goes into the
+    model (``code/ssprog``), so serving it installs only pinned third-party packages, never one
+    named ssprog from an index."""
+    import shutil
+    import tempfile
+    from importlib.metadata import version
+
+    import pandas as pd
+    from mlflow.models import ModelSignature
+    from mlflow.types import ColSpec, ParamSchema, ParamSpec, Schema
+
+    import ssprog
     from ssprog import mlflow_model
 
+    states, inputs = list(system.state_names), list(system.input_names)
     u_mid = (system.input_low + system.input_high) / 2
-    example = pd.DataFrame(
-        [[*system.x0, *u_mid]], columns=[*system.state_names, *system.input_names]
+    example = pd.DataFrame([[*system.x0, *u_mid]], columns=[*states, *inputs], dtype=float)
+    signature = ModelSignature(
+        inputs=Schema([ColSpec("double", c) for c in [*states, *inputs]]),
+        outputs=Schema(
+            [ColSpec("long", "case"), ColSpec("long", "step")]
+            + [ColSpec("double", s) for s in states]
+        ),
+        params=ParamSchema([ParamSpec("n_steps", "long", mlflow_model.DEFAULT_STEPS)]),
     )
-    pred = fitted.model.predict(system.x0[None], np.repeat(u_mid[None, None], 3, axis=1))[0]
-    out = pd.DataFrame(pred, columns=list(system.state_names))
-    out.insert(0, "step", np.arange(len(out)))
-    out.insert(0, "case", 0)
-    signature = infer_signature(example, out, params={"n_steps": 99})
-    mlflow.pyfunc.log_model(
-        name="koopman_model",
-        python_model=mlflow_model.__file__,
-        signature=signature,
-        input_example=example,
-        artifacts={"model": str(model_path)},
-        pip_requirements=[f"torch=={torch.__version__.split('+')[0]}", "ssprog"],
-    )
+    pins = [f"{p}=={version(p).split('+')[0]}" for p in ("torch", "numpy", "scipy", "pandas")]
+    with tempfile.TemporaryDirectory(prefix="ssprog-code-") as tmp:
+        code = Path(tmp) / "ssprog"
+        shutil.copytree(
+            Path(ssprog.__file__).parent,
+            code,
+            ignore=shutil.ignore_patterns("__pycache__", "*.pyc"),
+        )
+        mlflow.pyfunc.log_model(
+            name="koopman_model",
+            python_model=mlflow_model.__file__,
+            signature=signature,
+            input_example=example,
+            artifacts={"model": str(model_path)},
+            code_paths=[str(code)],
+            pip_requirements=pins,
+        )

@@ -1,6 +1,7 @@
 """Continuing an interrupted run: fetch its last checkpoint and check, before the run is
-reopened, that the checkpoint is readable and fits the configured job (errors name ``resume``,
-and the interrupted run is left as it was)."""
+reopened, that no live job holds the run (`ssprog.lease.RunLease`), that the checkpoint is
+readable and fits the configured job (errors name ``resume``, and the interrupted run is left
+as it was)."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ import torch
 from mlflow.exceptions import MlflowException
 
 from ssprog.config.validate import ConfigError
+from ssprog.lease import RunStillRunning, live_lease
 from ssprog.models.serialize import describe_load_error
 from ssprog.tracking import env_defaults
 
@@ -49,6 +51,9 @@ def fetch(uri: str, run_id: str, params: Mapping[str, str], dst: Path) -> Resume
         raise ConfigError(f"resume: no run {run_id!r} in the tracking store {uri}") from err
     if run.info.status == "FINISHED":
         raise ConfigError(f"resume: run {run_id} is FINISHED; nothing to resume")
+    holder = live_lease(uri, run_id)  # early word; `tracked_run` takes the lease atomically
+    if holder is not None:
+        raise RunStillRunning(f"resume: run {run_id} is still running ({holder})")
     old = run.data.params
     diff = {k: (old[k], v) for k, v in params.items() if k in old and old[k] != v}
     refused = sorted(k for k in diff if not k.startswith(MAY_CHANGE))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import re
 import signal
@@ -14,11 +15,21 @@ from typing import Any
 import lightning as L
 import mlflow
 import torch
-from filelock import FileLock
 from mlflow.tracking import MlflowClient
 from omegaconf import OmegaConf
 
+from ssprog.lease import RunLease
+from ssprog.store import (
+    StoreError,
+    artifact_location_problem,
+    check_artifact_location,
+    check_sqlite_path,
+    prepare_sqlite_store,
+    sqlite_path,
+)
+
 _DEFAULT_THREADS = torch.get_num_threads()  # restored for jobs with torch_threads=null
+_log = logging.getLogger("ssprog")
 
 
 def reset_global_state(seed: int, threads: int | None) -> None:
@@ -68,23 +79,22 @@ def default_artifact_location(uri: str) -> str | None:
     return None
 
 
-def _sqlite_path(uri: str) -> Path | None:
-    return Path(uri[len("sqlite:///") :]) if uri.startswith("sqlite:///") else None
-
-
 def ensure_experiment(uri: str, name: str, artifact_location: str | None = None) -> str:
     """Create the store and the experiment if needed (before any job starts); return its id.
 
-    A sqlite store that does not exist yet is created under an inter-process file lock:
-    MLflow's schema migration breaks when several processes run it at once
-    (tests/test_store_race.py). Raises `ConnectionError` naming the URI when the store cannot
-    be reached.
+    Before anything is created the artifact location is checked; a sqlite store is then
+    created atomically under a file lock with a timeout (MLflow's schema migration breaks
+    when several processes run it at once, tests/test_store_race.py, and leaves a half-made
+    store when killed, tests/test_store_integrity.py) or checked (`ssprog.store`). Raises
+    `ConnectionError` (`StoreError`) in one line naming the URI or path when the store or the
+    artifact location cannot be used.
     """
-    db = _sqlite_path(uri)
-    if db is not None and db.parent.is_dir():  # else MLflow reports the bad path itself
-        with FileLock(f"{db}.lock"):  # held long only by the process that creates the store
-            if not db.is_file() or db.stat().st_size == 0:
-                return _ensure_experiment(uri, name, artifact_location)
+    db = sqlite_path(uri)
+    if db is not None:
+        check_sqlite_path(db)  # first: the default artifact location is beside it
+    check_artifact_location(artifact_location or default_artifact_location(uri))
+    if db is not None:
+        prepare_sqlite_store(db)
     return _ensure_experiment(uri, name, artifact_location)
 
 
@@ -113,6 +123,13 @@ def _get_or_create_experiment(uri: str, name: str, artifact_location: str | None
         client = MlflowClient(tracking_uri=uri)  # opens (creates) a sqlite store at once
         exp = client.get_experiment_by_name(name)
         if exp is not None:
+            problem = artifact_location_problem(exp.artifact_location)
+            if problem:  # made by an older ssprog: every job in it would fail
+                raise StoreError(
+                    f"tracking.experiment_name: experiment {name!r} keeps its artifacts in "
+                    f"{exp.artifact_location!r}, where none can be written ({problem}); "
+                    "use another tracking.experiment_name"
+                )
             return exp.experiment_id
         loc = artifact_location or default_artifact_location(uri)
         try:
@@ -122,6 +139,8 @@ def _get_or_create_experiment(uri: str, name: str, artifact_location: str | None
             if exp is None:
                 raise
             return exp.experiment_id
+    except StoreError:
+        raise
     except mlflow.exceptions.MlflowException as err:
         raise ConnectionError(
             f"tracking.tracking_uri: cannot use MLflow store {uri!r}: {str(err).splitlines()[0]}"
@@ -185,6 +204,7 @@ def job_params(cfg: Any) -> dict[str, str]:
 
 @contextlib.contextmanager
 def _sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM raises `Terminated` (a KeyboardInterrupt) in the main thread while the block runs."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -197,6 +217,9 @@ def _sigterm_as_interrupt() -> Iterator[None]:
         yield
     finally:
         signal.signal(signal.SIGTERM, old)
+
+
+# ---- run leases: a running job holds its run, so `resume=` refuses a live one -----------------
 
 
 def _retire_error_tags(run: mlflow.ActiveRun) -> None:
@@ -218,22 +241,34 @@ def tracked_run(
     tags: Mapping[str, str] | None = None,
 ) -> Iterator[mlflow.ActiveRun]:
     """An MLflow run that ends FINISHED, FAILED (error text in tags) or KILLED (Ctrl-C /
-    SIGTERM); never left RUNNING. ``run_id`` continues an existing run."""
+    SIGTERM); never left RUNNING by a live process. ``run_id`` continues an existing run,
+    refused with `RunStillRunning` (before the run is touched) while another job holds it.
+    The job holds the run's `RunLease` until the run has ended."""
     while mlflow.active_run() is not None:  # a reused worker process may hold a stale run
         mlflow.end_run("KILLED")
+    uri = mlflow.get_tracking_uri()
+    lease = RunLease.acquire(uri, run_id) if run_id else None
     all_tags = dict(tags or {})
     if parent_run_id:
         all_tags["mlflow.parentRunId"] = parent_run_id
-    run = mlflow.start_run(
-        run_id=run_id,
-        experiment_id=None if run_id else experiment_id,
-        run_name=None if run_id else run_name,
-        tags=all_tags,
-    )
-    if run_id:  # continued: the error that stopped it before is history, not its state
-        _retire_error_tags(run)
     try:
+        run = mlflow.start_run(
+            run_id=run_id,
+            experiment_id=None if run_id else experiment_id,
+            run_name=None if run_id else run_name,
+            tags=all_tags,
+        )
+        if lease is None:  # a new run: its id is nobody else's
+            lease = RunLease.acquire(uri, run.info.run_id, existing=False)
+    except BaseException:
+        if lease is not None:
+            lease.release()
+        raise
+    try:
+        if run_id:  # continued: the error that stopped it before is history, not its state
+            _retire_error_tags(run)
         with _sigterm_as_interrupt():
+            lease.start()  # the tag appears once SIGTERM is handled
             yield run
     except KeyboardInterrupt as err:
         mlflow.set_tag("error", f"interrupted: {err or 'KeyboardInterrupt'}")
@@ -247,3 +282,5 @@ def tracked_run(
         raise
     else:
         mlflow.end_run("FINISHED")
+    finally:
+        lease.release()  # after the run has ended: a resume never sees it RUNNING and free

@@ -18,9 +18,16 @@ seed: 0
 # torch threads per job (null: torch's default); measured: see benchmarks/README.md
 # SSPROG_TORCH_THREADS overrides it (the joblib launcher sets 1).
 torch_threads: ${oc.env:SSPROG_TORCH_THREADS,1}
+# sweeps (ssprog -m ...): the metric naming the best child in the report (null: regret where
+# the jobs verified u*, else test_multistep_rel_err)
+report:
+  metric: null
+  direction: minimize
 
 hydra:
   callbacks:
-    # multirun: one MLflow parent run, every job a nested child, report at the end
+    # multirun: one MLflow parent run, every job a nested child, report at the end (best
+    # child by report.metric); jobs that differ only in program.* (tracking.*, report.*) keys
+    # share one fit (++hydra.callbacks.sweep_tracking.reuse_models=false: every job trains)
     sweep_tracking:
       _target_: ssprog.sweeps.callback.SweepTracking

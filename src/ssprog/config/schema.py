@@ -22,6 +22,9 @@ class SystemConfig:
     dt: float = MISSING
     x0: list[float] | None = None  # common initial state for verification and figures
     max_step: float | None = None  # largest RK4 step (stiff systems split each dt)
+    # plausible [low, high] per state (null on a side: unbounded); u*'s predicted steady state
+    # outside is flagged (plausibility in programming.json and the summary), null: none
+    state_bounds: list[Any] | None = None  # checked by System (nested types: OmegaConf)
 
 
 @dataclass
@@ -226,7 +229,7 @@ class TrainerConfig:
     gradient_clip_val: float | None = None
     check_val_every_n_epoch: int = 1
     log_every_n_steps: int = 10
-    enable_progress_bar: bool = True
+    enable_progress_bar: bool | None = None  # null: the bar on a terminal, else lines
     early_stopping_patience: int | None = 30
     diverge_patience: int = 3  # epochs in a row with overflowing validation rollouts -> FAILED
     deterministic: bool = True
@@ -333,12 +336,23 @@ class LoopConfig:
     max_rounds: int = 5
     tol: float = 0.01  # stop when u_star_interval_rel_width < tol
     explore: int = 1  # extra experiments per round where the members disagree most
+    explore_radius: float = 1.0  # explore within this fraction of each input's range of u*
     strategy: str = "program"  # program | random | sobol: where the new experiments go
     n_candidates: int = 256  # scrambled-Sobol candidate inputs scored by the members' spread
     next: str | None = None  # CSV path: write the next design there and stop (measured data)
     n_val: int = 5  # fixed held-out trajectories, drawn once, never grown
     n_test: int = 20
     resume: str | None = None  # parent run id (default: found by the loop's config)
+
+
+@dataclass
+class ReportConfig:
+    """How a sweep report (``ssprog -m ...``, ``ssprog-report``) ranks the children."""
+
+    # the metric naming the best child; null: regret where the jobs verified u*, else
+    # test_multistep_rel_err
+    metric: str | None = None
+    direction: str = "minimize"  # minimize | maximize
 
 
 @dataclass
@@ -358,6 +372,7 @@ class Config:
     resume: str | None = None  # MLflow run id: continue its training from checkpoints/last.ckpt
     search: Any = None  # ssprog-search only (SearchConfig)
     loop: Any = None  # ssprog-loop only (LoopConfig)
+    report: ReportConfig = field(default_factory=ReportConfig)  # sweeps: the best child
 
 
 def register() -> None:

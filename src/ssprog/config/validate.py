@@ -7,23 +7,32 @@ import difflib
 import functools
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from hydra.utils import instantiate
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, ListConfig, OmegaConf
 
+from ssprog.config.errors import ConfigError
+from ssprog.config.errors import require as _require
+from ssprog.config.resources import available_memory, check_memory, check_trainer
+from ssprog.config.values import ACCEPTS_INF, LOWER, UPPER, check_values
 from ssprog.data.trajectories import TrajectoryData
 from ssprog.models.contract import Estimator
 from ssprog.programming.objectives import Objective, Ratio, TargetPoint, TargetState
 from ssprog.systems.base import System
 
-
-class ConfigError(ValueError):
-    """An invalid configuration value; the message starts with the key."""
-
-
-def _require(ok: bool, key: str, msg: str) -> None:
-    if not ok:
-        raise ConfigError(f"{key}: {msg}")
+__all__ = [
+    "ACCEPTS_INF",
+    "LOWER",
+    "UPPER",
+    "ConfigError",
+    "Validated",
+    "available_memory",
+    "check_trainer",
+    "check_values",
+    "precheck",
+    "validate",
+]
 
 
 def check_schema(node: DictConfig, prefix: str = "") -> None:
@@ -56,11 +65,15 @@ def build_objective(program: DictConfig, system: System) -> Objective:
         return TargetState(i, program.sense, name=system.state_names[i])
     if kind == "ratio":
         _require(program.denominator is not None, "program.denominator", "needed for a ratio")
-        return Ratio(
-            _state(system, program.target, "program.target"),
-            _state(system, program.denominator, "program.denominator"),
-            program.sense,
+        i = _state(system, program.target, "program.target")
+        j = _state(system, program.denominator, "program.denominator")
+        _require(
+            i != j,
+            "program.denominator",
+            f"is the numerator program.target ({system.state_names[i]}): the ratio is 1 "
+            "at every input",
         )
+        return Ratio(i, j, program.sense)
     if kind == "target_point":
         _require(
             program.target_states is not None and program.target_values is not None,
@@ -127,11 +140,12 @@ def validate(cfg: DictConfig) -> Validated:
     done = _prechecked.pop(OmegaConf.to_yaml(cfg), None)
     if done is None:
         check_schema(cfg)
+        check_values(cfg)
         system = _build(cfg.system, "system")
         _require(isinstance(system, System), "system._target_", "is not an ssprog System")
         _check_tracking(cfg)
+        check_memory(cfg, system)
         source = _check_data(cfg, system)
-        _check_training(cfg)
         _check_program(cfg)
         _check_ensemble(cfg)
         _check_system_use(cfg, system)
@@ -146,6 +160,8 @@ def validate(cfg: DictConfig) -> Validated:
         f"{type(estimator).__name__} does not implement ssprog.models.contract.Estimator "
         "(iterative, prepare, fit, to_koopman)",
     )
+    if done is None and estimator.iterative:  # trained by Lightning: can this machine do it?
+        check_trainer(cfg.trainer)
     optimizer = _build(cfg.optimizer, "optimizer", convert="none") if cfg.optimizer else None
     scheduler = _build(cfg.scheduler, "scheduler", convert="none") if cfg.scheduler else None
     OmegaConf.resolve(cfg)
@@ -201,8 +217,6 @@ def _check_ensemble(cfg: DictConfig) -> None:
         "program.robust",
         f"must be mean, lcb or worst, got {p.robust!r}",
     )
-    _require(p.kappa >= 0, "program.kappa", f"must be >= 0, got {p.kappa}")
-    _require(p.trust_width > 0, "program.trust_width", f"must be > 0, got {p.trust_width}")
     _require(
         0 <= p.trust_agree <= 1, "program.trust_agree", f"must be in [0, 1], got {p.trust_agree}"
     )
@@ -214,6 +228,10 @@ def _check_tracking(cfg: DictConfig) -> None:
         every >= 0,
         "tracking.checkpoint_every_n_epochs",
         f"must be >= 0 (0: only at the end), got {every}",
+    )
+    name = cfg.tracking.experiment_name
+    _require(
+        bool(name and name.strip()), "tracking.experiment_name", f"must not be empty: {name!r}"
     )
     from ssprog.tracking import resolve_tracking_uri  # imports mlflow
 
@@ -260,11 +278,6 @@ def _check_data(cfg: DictConfig, system: System) -> Callable[..., TrajectoryData
     source = _read_measured(cfg, system) if "path" in gen else None
     if "n_trajectories" in gen:
         _require(
-            gen.n_trajectories >= 1,
-            "dataset.generator.n_trajectories",
-            f"must be >= 1, got {gen.n_trajectories}",
-        )
-        _require(
             d.n_val >= 0 and d.n_test >= 1,
             "dataset.n_test",
             f"need n_val >= 0 and n_test >= 1, got {d.n_val}, {d.n_test}",
@@ -282,47 +295,56 @@ def _check_data(cfg: DictConfig, system: System) -> Callable[..., TrajectoryData
             check_ramp_options(system, gen.input_scale, gen.start)
         except ValueError as err:  # its message starts with the key
             raise ConfigError(str(err)) from err
-    if "n_steps" in gen:
-        _require(gen.n_steps >= 2, "dataset.generator.n_steps", f"must be >= 2, got {gen.n_steps}")
-        if "horizon" in cfg.model:
-            _require(
-                cfg.model.horizon <= gen.n_steps - 1,
-                "model.horizon",
-                f"{cfg.model.horizon} is longer than the trajectories "
-                f"({gen.n_steps - 1} transitions)",
-            )
-    _require(d.batch_size >= 1, "dataset.batch_size", f"must be >= 1, got {d.batch_size}")
+    if "x0_low" in gen and "x0_high" in gen:
+        _check_box(gen, "x0_low", "x0_high", system.n_states)
+    if "tau_low" in gen and "tau_high" in gen:
+        _require(
+            gen.tau_low <= gen.tau_high,
+            "dataset.generator.tau_low",
+            f"{gen.tau_low} is above dataset.generator.tau_high={gen.tau_high}",
+        )
+    if "n_steps" in gen and "horizon" in cfg.model:
+        _require(
+            cfg.model.horizon <= gen.n_steps - 1,
+            "model.horizon",
+            f"{cfg.model.horizon} is longer than the trajectories ({gen.n_steps - 1} transitions)",
+        )
     if source is None:
         source = _build(gen, "dataset.generator", partial=True)
     return source
 
 
-def _check_training(cfg: DictConfig) -> None:
-    if "horizon" in cfg.model:
-        _require(cfg.model.horizon >= 1, "model.horizon", "must be >= 1")
-    if cfg.optimizer is not None and "lr" in cfg.optimizer:
-        _require(cfg.optimizer.lr > 0, "optimizer.lr", f"must be > 0, got {cfg.optimizer.lr}")
-    _require(cfg.trainer.max_epochs >= 1, "trainer.max_epochs", "must be >= 1")
+def _per_state(value: Any, key: str, n: int) -> list[float]:
+    """A scalar or one number per state, as ``n`` floats."""
+    items = list(value) if isinstance(value, ListConfig) else [value]
+    numbers = all(isinstance(x, int | float) and not isinstance(x, bool) for x in items)
     _require(
-        cfg.trainer.get("diverge_patience", 1) >= 1, "trainer.diverge_patience", "must be >= 1"
+        numbers and len(items) in (1, n),
+        key,
+        f"must be a number or a list of {n} numbers (one per state), got {value}",
     )
+    return [float(x) for x in items] * (n if len(items) == 1 else 1)
+
+
+def _check_box(gen: DictConfig, low_key: str, high_key: str, n: int) -> None:
+    """``gen``'s ``low_key`` <= ``high_key``, state by state."""
+    pre = "dataset.generator."
+    low = _per_state(gen[low_key], pre + low_key, n)
+    high = _per_state(gen[high_key], pre + high_key, n)
+    scalar = not isinstance(gen[low_key], ListConfig) and not isinstance(gen[high_key], ListConfig)
+    for i, (lo, hi) in enumerate(zip(low, high, strict=True)):
+        at = "" if scalar else f"[{i}]"
+        if not lo <= hi:
+            raise ConfigError(f"{pre}{low_key}{at}={lo} is above {pre}{high_key}{at}={hi}")
 
 
 def _check_program(cfg: DictConfig) -> None:
-    v = cfg.program.verify
-    _require(v.tol > 0, "program.verify.tol", f"must be > 0, got {v.tol}")
-    _require(v.max_time > 0, "program.verify.max_time", f"must be > 0, got {v.max_time}")
-    _require(v.true_grid >= 2, "program.verify.true_grid", "must be >= 2")
-    _require(v.n_random >= 0, "program.verify.n_random", "must be >= 0")
-    _require(cfg.program.n_grid >= 1, "program.n_grid", "must be >= 1")
     margin = cfg.program.get("stability_margin")
     _require(
         margin is None or 0 <= margin < 1,
         "program.stability_margin",
         f"must be in [0, 1) or null, got {margin}",
     )
-    _require(cfg.program.get("newton_tol", 1.0) > 0, "program.newton_tol", "must be > 0")
-    _require(cfg.program.get("newton_maxiter", 1) >= 1, "program.newton_maxiter", "must be >= 1")
     _require(
         cfg.program.sense in ("max", "min"),
         "program.sense",

@@ -21,6 +21,65 @@ class DataFileError(ValueError):
     """A data file that cannot be used; the message names the file and the problem."""
 
 
+#: largest magnitude of a value read: the model trains in float32, whose squares overflow
+#: above about 1.8e19
+MAX_ABS_VALUE = 1e18
+
+
+def _numeric(df: pd.DataFrame, columns: list[str], path: Path) -> pd.DataFrame:
+    """``columns`` of ``df`` as floats; a cell that is not a number is named with its row."""
+    out = {}
+    for c in columns:
+        col = df[c]
+        values = pd.to_numeric(col, errors="coerce")
+        bad = (values.isna() & col.notna()).to_numpy()
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            cell = col.iloc[i]
+            hint = " (decimal commas are not read: write 1.5, not 1,5)" if "," in str(cell) else ""
+            raise DataFileError(
+                f"{path}: {cell!r} in column {c!r} (data row {i + 2}) is not a number{hint}"
+            )
+        out[c] = values.astype(float)
+    return pd.DataFrame(out)
+
+
+def _check_values(values: pd.DataFrame, path: Path) -> None:
+    """Refuse NaN, inf and magnitudes above `MAX_ABS_VALUE`, naming the first cell."""
+    a = values.to_numpy(float)
+    for bad in (~np.isfinite(a), np.abs(np.nan_to_num(a)) > MAX_ABS_VALUE):
+        cols = np.flatnonzero(bad.any(0))
+        if len(cols):
+            row, name = int(np.flatnonzero(bad[:, cols[0]])[0]), values.columns[cols[0]]
+            where = f"in column {name!r} (data row {row + 2})"
+            if not np.isfinite(a[row, cols[0]]):
+                raise DataFileError(f"{path}: NaN or inf {where}")
+            raise DataFileError(
+                f"{path}: value {a[row, cols[0]]:g} {where} is too large "
+                f"(|value| > {MAX_ABS_VALUE:g}; the model trains in float32)"
+            )
+
+
+def _read(path: Path, needed: list[str]) -> pd.DataFrame:
+    """The file's rows, with every ``needed`` column present and at least one row."""
+    if path.is_dir():
+        raise DataFileError(f"{path}: is a directory, not a data file")
+    if not path.is_file():
+        raise DataFileError(f"{path}: no such data file")
+    try:
+        df = pd.read_csv(path)
+    except Exception as err:  # parser errors, empty files, bad encodings
+        raise DataFileError(f"{path}: not a readable CSV file ({err})") from err
+    missing = [c for c in needed if c not in df.columns]
+    if missing:
+        one = len(df.columns) == 1 and ";" in str(df.columns[0])
+        hint = " (the file looks ';'-separated: columns must be separated by commas)" if one else ""
+        raise DataFileError(f"{path}: missing columns {missing} (has {list(df.columns)}){hint}")
+    if df.empty:
+        raise DataFileError(f"{path}: no data rows (only a header)")
+    return df
+
+
 def read_trajectories_csv(
     system: System,
     path: str | Path,
@@ -29,27 +88,27 @@ def read_trajectories_csv(
     dt_rtol: float = 1e-6,
     seed: int = 0,  # part of the generator interface; measured data ignore it
 ) -> TrajectoryData:
-    """Load trajectories for ``system`` from ``path``; raise `DataFileError` on bad content."""
+    """Load trajectories for ``system`` from ``path``; raise `DataFileError` on bad content.
+    Every row is used or named in the error."""
     path = Path(path)
-    if not path.is_file():
-        raise DataFileError(f"{path}: no such data file")
-    try:
-        df = pd.read_csv(path)
-    except Exception as err:  # parser errors, empty files, bad encodings
-        raise DataFileError(f"{path}: not a readable CSV file ({err})") from err
     states, inputs = list(system.state_names), list(system.input_names)
-    needed = [trajectory_column, time_column, *states, *inputs]
-    missing = [c for c in needed if c not in df.columns]
-    if missing:
-        raise DataFileError(f"{path}: missing columns {missing} (has {list(df.columns)})")
-    values = df[[time_column, *states, *inputs]]
-    bad = values.columns[values.isna().any() | ~np.isfinite(values.to_numpy(float)).all(0)]
-    if len(bad):
-        row = int(np.flatnonzero(values[bad[0]].isna() | ~np.isfinite(values[bad[0]]))[0])
-        raise DataFileError(f"{path}: NaN or inf in column {bad[0]!r} (data row {row + 2})")
+    df = _read(path, [trajectory_column, time_column, *states, *inputs])
+    no_id = np.flatnonzero(df[trajectory_column].isna().to_numpy())
+    if len(no_id):
+        raise DataFileError(
+            f"{path}: {len(no_id)} row(s) without a {trajectory_column!r} id "
+            f"(first: data row {no_id[0] + 2})"
+        )
+    values = _numeric(df, [time_column, *states, *inputs], path)
+    _check_values(values, path)
+    values[trajectory_column] = df[trajectory_column]
     X, U, lengths = [], [], set()
-    for tid, g in df.groupby(trajectory_column, sort=True):
+    for tid, g in values.groupby(trajectory_column, sort=True):
         t = g[time_column].to_numpy(float)
+        if len(t) < 2:
+            raise DataFileError(
+                f"{path}: trajectory {tid!r} has 1 sample; at least 2 are needed (one transition)"
+            )
         steps = np.diff(t)
         if np.any(steps == 0):
             raise DataFileError(
@@ -57,11 +116,10 @@ def read_trajectories_csv(
             )
         if np.any(steps < 0):
             raise DataFileError(f"{path}: time is not increasing in trajectory {tid!r}")
-        if len(t) < 2 or not np.allclose(steps, system.dt, rtol=dt_rtol, atol=0):
+        if not np.allclose(steps, system.dt, rtol=dt_rtol, atol=0):
             raise DataFileError(
                 f"{path}: trajectory {tid!r} is not sampled every system.dt={system.dt} "
-                f"(steps from {steps.min() if len(steps) else 'n/a'} to "
-                f"{steps.max() if len(steps) else 'n/a'})"
+                f"(steps from {steps.min()} to {steps.max()})"
             )
         X.append(g[states].to_numpy(float))
         U.append(g[inputs].to_numpy(float)[:-1])

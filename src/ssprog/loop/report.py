@@ -70,16 +70,21 @@ def figure(rows: list[Row], path: Path) -> None:
     from ssprog.plotting import plt
 
     n = [r.n_experiments for r in rows]
-    fig, ax = plt.subplots(1, 2, figsize=(9, 3.5))
-    for a, vals, name in (
-        (ax[0], [r.regret for r in rows], "regret at u*"),
-        (ax[1], [r.ss_err for r in rows], "model steady-state rel. error at u*"),
+    fig, ax = plt.subplots(1, 2, figsize=(9, 3.5), layout="constrained")
+    for a, vals, name, label in (
+        (ax[0], [r.regret for r in rows], "regret of u* on the true system", "regret"),
+        (
+            ax[1],
+            [r.ss_err for r in rows],
+            "model's steady-state error at u*",
+            "relative error",
+        ),
     ):
         a.plot(n, [max(v, 1e-6) for v in vals], "o-")
         a.set_yscale("log")
         a.set_xlabel("experiments added")
+        a.set_ylabel(f"{label} (log scale, floor 1e-6)")
         a.set_title(name)
-    fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 

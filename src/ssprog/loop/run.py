@@ -44,9 +44,12 @@ class Loop:
     def seed(self) -> int:
         return int(self.job.seed)
 
-    def candidates(self) -> np.ndarray:
-        """The fixed scrambled-Sobol candidate inputs scored by the members' spread."""
-        return design.sobol_inputs(self.v.system, self.s.n_candidates, self.seed)
+    def candidates(self, u_star: np.ndarray) -> np.ndarray:
+        """The scrambled-Sobol candidate inputs scored by the members' spread, in the part of
+        the box within ``loop.explore_radius`` of ``u_star`` (the same points every round
+        where the radius covers the whole box)."""
+        box = design.local_box(self.v.system, u_star, self.s.explore_radius)
+        return design.sobol_inputs(self.v.system, self.s.n_candidates, self.seed, box=box)
 
 
 @dataclass
@@ -146,18 +149,19 @@ def _next_inputs(lp: Loop, run: Run, r: int, tried: np.ndarray) -> np.ndarray:
         if prog.get("u_star") is None:
             raise RuntimeError(f"loop round {r}: the job found no u* ({prog.get('status')})")
         u = np.asarray(prog["u_star"], float)[None]
-        nxt = np.vstack([u, _disputed(lp, run, np.vstack([tried, u]))]) if s.explore else u
+        nxt = np.vstack([u, _disputed(lp, run, u[0], np.vstack([tried, u]))]) if s.explore else u
     else:
         nxt = design.baseline_inputs(system, s.strategy, design.n_new(s.explore), lp.seed, r)
     lp.client.log_dict(run.info.run_id, {"strategy": s.strategy, "inputs": nxt.tolist()}, runs.NEXT)
     return nxt
 
 
-def _disputed(lp: Loop, run: Run, tried: np.ndarray) -> np.ndarray:
-    """The ``explore`` candidates where the round's members disagree most on the objective."""
+def _disputed(lp: Loop, run: Run, u_star: np.ndarray, tried: np.ndarray) -> np.ndarray:
+    """The ``explore`` candidates near ``u_star`` where the round's members disagree most on
+    the objective."""
     k = int(lp.job.model.ensemble)
     models = runs.members(lp.uri, run.info.run_id, k)
-    cand = lp.candidates()
+    cand = lp.candidates(u_star)
     settings = ProgramSettings.from_mapping(lp.job.program)
     spread = design.objective_spread(models, lp.v.system, lp.v.objective, settings, cand)
     return design.most_disputed(cand, spread, lp.s.explore, tried, lp.v.system)

@@ -27,6 +27,7 @@ class LoopSettings:
     max_rounds: int
     tol: float
     explore: int
+    explore_radius: float
     strategy: str
     n_candidates: int
     next: str | None
@@ -60,6 +61,11 @@ def loop_settings(cfg: DictConfig) -> LoopSettings:
     _require(s.max_rounds >= 1, "max_rounds", f"must be >= 1, got {s.max_rounds}")
     _require(s.tol > 0, "tol", f"must be > 0, got {s.tol}")
     _require(s.explore >= 0, "explore", f"must be >= 0, got {s.explore}")
+    _require(
+        0 < s.explore_radius <= 1,
+        "explore_radius",
+        f"must be in (0, 1] (a fraction of each input's range), got {s.explore_radius}",
+    )
     _require(
         s.strategy in STRATEGIES,
         "strategy",
@@ -102,6 +108,6 @@ def loop_key(cfg: DictConfig) -> str:
     c = OmegaConf.to_container(cfg, resolve=False)
     for group, keys in NOT_IN_KEY.items():
         c[group] = {k: v for k, v in c[group].items() if k not in keys}
-    c.pop("torch_threads", None)
-    c.pop("hydra", None)
+    for key in ("torch_threads", "hydra", "report"):  # report: how a sweep ranks its children
+        c.pop(key, None)
     return hashlib.sha1(OmegaConf.to_yaml(OmegaConf.create(c)).encode()).hexdigest()[:12]

@@ -24,10 +24,15 @@ class Objective(ABC):
         """The quantity to minimise: -J for maximisation, J for minimisation."""
         return -self.value(x) if self.sense == "max" else self.value(x)
 
+    def scale(self, j: float) -> float:
+        """What a difference of J near ``j`` is measured against (regret, interval width):
+        ``|j|``, at least 1e-12."""
+        return max(abs(float(j)), 1e-12)
+
     def regret(self, j_opt: float, j_star: float) -> float:
         """(J(u_opt) - J(u*)) / |J(u_opt)|, sign-adjusted so that 0 is optimal, > 0 worse."""
         gap = j_opt - j_star if self.sense == "max" else j_star - j_opt
-        return float(gap / max(abs(j_opt), 1e-12))
+        return float(gap / self.scale(j_opt))
 
     def describe(self) -> str:
         """A short human-readable form."""
@@ -89,10 +94,13 @@ class TargetPoint(Objective):
             return ((sel - t) ** 2 * w).sum(-1)
         return ((sel - self.target) ** 2 * self.weights).sum(-1)
 
+    def scale(self, j: float) -> float:
+        """Distance objectives can have J = 0: the weighted squared target norm instead."""
+        return max(float(np.sum(self.weights * self.target**2)), 1e-12)
+
     def regret(self, j_opt: float, j_star: float) -> float:
-        """Distance objectives can have J_opt = 0: report the excess squared distance, scaled
-        by the squared target norm."""
-        return float((j_star - j_opt) / max(float(np.sum(self.weights * self.target**2)), 1e-12))
+        """The excess squared distance, scaled by the squared target norm (`scale`)."""
+        return float((j_star - j_opt) / self.scale(j_opt))
 
     def describe(self) -> str:
         return f"reach x[{self.indices}] = {self.target.tolist()}"

@@ -61,12 +61,28 @@ def round_data(
     )
 
 
-def sobol_inputs(system: System, n: int, seed: int, skip: int = 0) -> np.ndarray:
-    """Points ``skip .. skip + n - 1`` of a scrambled Sobol sequence (``seed``) in the input box."""
+def sobol_inputs(
+    system: System,
+    n: int,
+    seed: int,
+    skip: int = 0,
+    box: tuple[np.ndarray, np.ndarray] | None = None,
+) -> np.ndarray:
+    """Points ``skip .. skip + n - 1`` of a scrambled Sobol sequence (``seed``) in ``box``
+    (low, high; default: the input box)."""
+    low, high = box if box is not None else (system.input_low, system.input_high)
     with warnings.catch_warnings():  # balance warnings for counts that are not powers of 2
         warnings.simplefilter("ignore", UserWarning)
         pts = qmc.Sobol(system.n_inputs, scramble=True, seed=seed).random(skip + n)[skip:]
-    return qmc.scale(pts, system.input_low, system.input_high)
+    return qmc.scale(pts, low, high)
+
+
+def local_box(system: System, center: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """The part of the input box within ``radius`` x (each input's range) of ``center``: a
+    trust region around u*; ``radius >= 1`` gives the whole box."""
+    span = radius * (system.input_high - system.input_low)
+    c = np.asarray(center, float).reshape(system.n_inputs)
+    return np.maximum(system.input_low, c - span), np.minimum(system.input_high, c + span)
 
 
 def random_inputs(system: System, n: int, seed: int, round_: int) -> np.ndarray:

@@ -97,7 +97,7 @@ def program_ensemble(
     )
     solution = {
         "relift_gap": max(mm.relift_gap(torch.as_tensor(p.u_star)) for mm in ens.members),
-        **ensemble_facts(robust, system),
+        **ensemble_facts(robust, system, objective),
     }
     if train_U is not None:
         solution["u_star_outside_training_hull"] = float(
@@ -106,8 +106,10 @@ def program_ensemble(
     return Programmed(MeanMap(ens), facts, result, solution, robust=robust)
 
 
-def ensemble_facts(robust: RobustResult, system: System) -> dict[str, float]:
-    """The predicted interval of the objective at u* and how many members agree on u*."""
+def ensemble_facts(robust: RobustResult, system: System, objective: Objective) -> dict[str, float]:
+    """The predicted interval of the objective at u* (its width relative to the objective's
+    `~Objective.scale`: |J|, or the target norm of a distance) and how many members agree
+    on u*."""
     lo, hi = robust.interval
     diag = float(np.linalg.norm(system.input_high - system.input_low))
     dist = np.linalg.norm(robust.member_u_star - robust.u_star, axis=1)
@@ -116,7 +118,7 @@ def ensemble_facts(robust: RobustResult, system: System) -> dict[str, float]:
         "predicted_objective_std": robust.j_std,
         "predicted_objective_min": lo,
         "predicted_objective_max": hi,
-        "u_star_interval_rel_width": (hi - lo) / max(abs(robust.j_mean), 1e-12),
+        "u_star_interval_rel_width": (hi - lo) / objective.scale(robust.j_mean),
         "u_star_members_agree": float(np.mean(dist <= AGREE_FRACTION * diag)),
     }
 

@@ -51,6 +51,8 @@ class Programmed:
     solution: dict[str, float]
     note: str | None = None
     robust: RobustResult | None = None  # ensembles: the robust program over the members
+    # states of the predicted steady state that cannot be (System.plausibility); set by the job
+    plausibility: dict[str, list[str]] | None = None
 
     @property
     def u_star(self) -> np.ndarray:

@@ -3,6 +3,8 @@ model's predictions at random inputs."""
 
 from __future__ import annotations
 
+import logging
+import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -17,6 +19,7 @@ from ssprog.verification import TrueOptimum, steady_state_or_raise, true_steady_
 
 #: the true optimum of the job and whether it came from a cache
 OptimumSource = Callable[[], tuple[TrueOptimum, bool]]
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -97,8 +100,26 @@ def verify_u_star(
     not settle), compare with the true optimum and check the model at ``settings.n_random``
     random inputs (drawn with ``seed + 1``)."""
     s, x0 = settings, system.x0
+    u_text = np.round(programmed.u_star, 4).tolist()
+    log.info("verify: true system at u* = %s (up to %g time units)", u_text, s.max_time)
     x_true = steady_state_or_raise(system, programmed.u_star, x0, tol=s.tol, max_time=s.max_time)
+    n = s.true_grid**system.n_inputs
+    log.info(
+        "verify: true optimum over a %s grid (%d true steady states), refined from its %d "
+        "best points (unless this process has it already)",
+        " x ".join([str(s.true_grid)] * system.n_inputs),
+        n,
+        s.n_refine,
+    )
+    t0 = time.perf_counter()
     opt, cached = optimum()
+    log.info(
+        "verify: true optimum %.5g at u = %s (%s)",
+        opt.value,
+        np.round(opt.u, 4).tolist(),
+        "reused from this process" if cached else f"{time.perf_counter() - t0:.0f} s",
+    )
+    log.info("verify: model against the true system at %d random inputs", s.n_random)
     j_star = float(objective.value(x_true))
     rng = np.random.default_rng(seed + 1)
     u_rand = rng.uniform(system.input_low, system.input_high, size=(s.n_random, system.n_inputs))

@@ -4,7 +4,9 @@ Runs in the launcher process. Before any job starts it creates the store and exp
 and the parent run, then hands the parent id (and the resolved store URI) to the jobs through
 ``hydra.job.env_set``; Hydra applies that per job in whatever process runs it (basic launcher,
 joblib workers, submitit processes), where ``tracking.parent_run_id`` reads it. When the sweep
-ends the report is built from the store and logged to the parent."""
+ends the report is built from the store and logged to the parent. A sweep that varies keys
+which do not change training (``program.*``...) also gets a model cache in its sweep folder
+(`ssprog.sweeps.reuse`): jobs with the same training config share one fit."""
 
 from __future__ import annotations
 
@@ -21,6 +23,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict, read_write
 from ssprog.sweeps import tags as T
 from ssprog.sweeps.parent import children, start_parent
 from ssprog.sweeps.report import DEFAULT_METRIC, report_parent
+from ssprog.sweeps.reuse import training_keys_vary
 from ssprog.tracking import ensure_experiment, resolve_tracking_uri
 
 PARENT_ENV = "SSPROG_PARENT_RUN_ID"  # read by ssprog/conf/tracking/*.yaml: tracking.parent_run_id
@@ -37,10 +40,17 @@ def finish_unended() -> None:
 
 
 class SweepTracking(Callback):
-    """Parent run + report for ``ssprog -m ...``; does nothing for single runs."""
+    """Parent run + report for ``ssprog -m ...``; does nothing for single runs. The report
+    ranks by the jobs' ``report.metric`` / ``report.direction`` where set, else by ``metric`` /
+    ``direction`` here; ``reuse_models=False`` trains every job of a sweep over objectives."""
 
-    def __init__(self, metric: str = DEFAULT_METRIC, direction: str = "minimize") -> None:
-        self.metric, self.direction = metric, direction
+    def __init__(
+        self,
+        metric: str | None = None,
+        direction: str | None = None,
+        reuse_models: bool = True,
+    ) -> None:
+        self.metric, self.direction, self.reuse_models = metric, direction, reuse_models
         self._client: MlflowClient | None = None
         self._parent: str | None = None
 
@@ -51,6 +61,11 @@ class SweepTracking(Callback):
         overrides = list(config.hydra.overrides.task)
         swept = T.swept_keys(overrides)
         job_cfg = OmegaConf.masked_copy(config, [k for k in config if k != "hydra"])
+        report = config.get("report") or {}
+        metric = report.get("metric") or self.metric or DEFAULT_METRIC
+        direction = str(report.get("direction") or self.direction or "minimize")
+        if direction not in ("minimize", "maximize"):
+            raise ValueError(f"report.direction: minimize or maximize, got {direction!r}")
         self._client = MlflowClient(uri)
         name = t.run_name or " ".join(
             ["sweep", *(o for o in overrides if o.split("=")[0] in swept)]
@@ -64,13 +79,20 @@ class SweepTracking(Callback):
             swept,
             OmegaConf.to_yaml(job_cfg),
             tags={
-                T.METRIC: self.metric,
-                T.DIRECTION: self.direction,
+                T.METRIC: str(metric),
+                T.DIRECTION: direction,
                 "hydra.launcher": str(config.hydra.launcher._target_).rsplit(".", 1)[-1],
                 "hydra.sweep_dir": str(Path(config.hydra.sweep.dir).resolve()),
             },
         )
-        env = {PARENT_ENV: self._parent, T.SWEPT_ENV: ",".join(swept)}
+        cache = ""  # always set: an earlier sweep of this process may have set one
+        if self.reuse_models and training_keys_vary(swept):
+            cache = str(Path(config.hydra.sweep.dir).resolve() / ".model_cache" / self._parent)
+        env = {
+            PARENT_ENV: self._parent,
+            T.SWEPT_ENV: ",".join(swept),
+            T.MODEL_CACHE_ENV: cache,
+        }
         if t.tracking_uri is None:  # jobs must find this store even from another cwd
             env["MLFLOW_TRACKING_URI"] = uri
         with read_write(config.hydra), open_dict(config.hydra):

@@ -17,7 +17,11 @@ from ssprog.sweeps import tags as T
 from ssprog.sweeps.figures import metrics_vs_param_figure
 from ssprog.sweeps.parent import children
 
-DEFAULT_METRIC = "test_multistep_rel_err"
+TEST_METRIC = "test_multistep_rel_err"
+REGRET = "regret"
+#: rank by regret where the children verified u* on the true ODE, else by the test error
+AUTO = "auto"
+DEFAULT_METRIC = AUTO
 #: plotted against every swept parameter: test error, regret, training time
 MAIN_METRICS = ("test_multistep_rel_err", "regret", "time_fit_s")
 TABLE_METRICS = (
@@ -55,13 +59,15 @@ def children_table(runs: list[Run], swept: list[str]) -> pd.DataFrame:
             "run_name": r.info.run_name,
             "status": r.info.status,
             "job": tags.get(T.JOB_NUM, tags.get(T.TRIAL, "")),
+            "model_from": tags.get(T.REUSED, ""),
             **{k: values.get(k, r.data.params.get(k)) for k in swept},
             **{m: r.data.metrics.get(m, math.nan) for m in TABLE_METRICS},
             "overrides": " ".join(overrides),
             "error": tags.get("error", "")[:200],
         }
         rows.append(row)
-    cols = ["run_id", "run_name", "status", "job", *swept, *TABLE_METRICS, "overrides", "error"]
+    cols = ["run_id", "run_name", "status", "job", *swept, *TABLE_METRICS]
+    cols += ["model_from", "overrides", "error"]
     table = pd.DataFrame(rows, columns=cols)
     for k in swept:
         try:
@@ -69,6 +75,15 @@ def children_table(runs: list[Run], swept: list[str]) -> pd.DataFrame:
         except (ValueError, TypeError):
             table[k] = table[k].astype(str)
     return table
+
+
+def resolve_metric(table: pd.DataFrame, metric: str | None = DEFAULT_METRIC) -> str:
+    """The metric that ranks ``table``: ``metric``, or for ``auto`` (or none) ``regret`` where a
+    FINISHED child verified u* (a finite regret), else the test error."""
+    if metric and metric != AUTO:
+        return metric
+    done = table[table["status"] == "FINISHED"]
+    return REGRET if REGRET in done and done[REGRET].map(_finite).any() else TEST_METRIC
 
 
 def best_row(table: pd.DataFrame, metric: str, direction: str = "minimize") -> pd.Series | None:
@@ -93,12 +108,13 @@ def build_report(
     title: str,
     runs: list[Run],
     swept: list[str],
-    metric: str = DEFAULT_METRIC,
+    metric: str | None = DEFAULT_METRIC,
     direction: str = "minimize",
     header: str = "",
 ) -> SweepReport:
-    """Table, best child and markdown for ``runs``."""
+    """Table, best child (by `resolve_metric`) and markdown for ``runs``."""
     table = children_table(runs, swept)
+    metric = resolve_metric(table, metric)
     if metric not in table:
         table[metric] = [r.data.metrics.get(metric, math.nan) for r in runs]
     best = best_row(table, metric, direction)
@@ -112,10 +128,13 @@ def build_report(
     ]
     if best is not None:
         point = " ".join(f"{k}={best[k]}" for k in swept)
+        also = "; ".join(
+            f"{m} {best[m]:.6g}" for m in (REGRET, TEST_METRIC) if m != metric and _finite(best[m])
+        )
         lines.append(
             f"best ({'min' if direction == 'minimize' else 'max'} {metric}): "
             f"`{best['run_name']}` (`{best['run_id']}`) = {best[metric]:.6g}"
-            f"{' at ' + point if point else ''}"
+            f"{' (' + also + ')' if also else ''}{' at ' + point if point else ''}  "
         )
     else:
         lines.append(f"best: none (no FINISHED run with a finite {metric})")
@@ -158,11 +177,15 @@ def log_report(client: MlflowClient, parent_id: str, report: SweepReport) -> Non
         "n_finished": int(counts.get("FINISHED", 0)),
         "n_failed": int(counts.get("FAILED", 0)),
     }
-    tags = {"mlflow.note.content": report.markdown[:60000]}
+    tags = {"mlflow.note.content": report.markdown[:60000], "best_ranked_by": report.metric}
     if report.best is not None:
         tags.update(best_run_id=report.best["run_id"], best_run_name=report.best["run_name"])
         metrics.update(
-            {f"best_{m}": float(report.best[m]) for m in TABLE_METRICS if _finite(report.best[m])}
+            {
+                f"best_{m}": float(report.best[m])
+                for m in dict.fromkeys([*TABLE_METRICS, report.metric])
+                if _finite(report.best[m])
+            }
         )
     for k, v in metrics.items():
         client.log_metric(parent_id, k, v)

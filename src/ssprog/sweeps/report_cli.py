@@ -43,7 +43,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--metric",
         default=None,
-        help=f"metric ranking the runs (default: the parent's, else {DEFAULT_METRIC})",
+        help="metric ranking the runs (default: the parent's report.metric, else regret where "
+        "the runs verified u*, else test_multistep_rel_err)",
     )
     p.add_argument("--direction", choices=("minimize", "maximize"), default=None)
     p.add_argument(

@@ -6,43 +6,131 @@ job logged (default: the final validation multi-step error). The study lives in 
 (default sqlite:///<cwd>/optuna.db), so rerunning the same command resumes it: finished trials
 count towards ``n_trials``, trials cut by Ctrl-C / SIGTERM are run again, stale ones (killed
 without notice) are failed by the heartbeat and retried. Bad trials are pruned from the
-per-epoch validation error through Optuna's Lightning callback."""
+per-epoch validation error through Optuna's Lightning callback.
+
+Several workers (processes, machines) running the same command share the study: a new trial is
+asked only while finished + running + queued trials are fewer than ``n_trials`` (`SharedStudy`),
+the sampler is seeded per trial with seed + trial number (`TrialSeeded`), and the parent run is
+created once; with a sqlite storage these steps hold a file lock beside the database."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
+import os
 import signal
+import socket
 import sys
 import tempfile
 import threading
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import hydra
 import mlflow
 import optuna
+from filelock import FileLock
 from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 from omegaconf import DictConfig, OmegaConf
+from optuna.distributions import BaseDistribution
+from optuna.samplers import BaseSampler
 from optuna.storages import RDBStorage, RetryHeartbeatStaleTrialCallback
-from optuna.trial import TrialState
+from optuna.trial import FrozenTrial, TrialState
 
 from ssprog.conf import CONF_PATH
 from ssprog.config.validate import ConfigError, validate
 from ssprog.sweeps import tags as T
 from ssprog.sweeps.parent import reopen, start_parent
 from ssprog.sweeps.report import report_parent
-from ssprog.tracking import ensure_experiment, resolve_tracking_uri
+from ssprog.tracking import ensure_experiment, redact_credentials, resolve_tracking_uri
 
 log = logging.getLogger("ssprog.search")
 Compose = Callable[[list[str]], DictConfig]
 DONE = (TrialState.COMPLETE, TrialState.PRUNED)
+# what a new trial is counted against: finished, running (any worker's) and queued trials
+BUDGET = (*DONE, TrialState.RUNNING, TrialState.WAITING)
+
+
+class StudyFull(Exception):
+    """No new trial: ``n_trials`` are finished, running or queued (over all workers)."""
+
+
+class SharedStudy(optuna.Study):
+    """A study shared by workers: `ask` creates a new trial only while the trials in `BUDGET`
+    are fewer than ``n_trials`` (a queued trial is always run), counted and created under
+    ``lock`` so that two workers cannot both take the last place."""
+
+    def __init__(
+        self,
+        study_name: str,
+        storage: RDBStorage,
+        sampler: BaseSampler,
+        pruner: optuna.pruners.BasePruner,
+        n_trials: int,
+        lock: contextlib.AbstractContextManager,
+    ) -> None:
+        super().__init__(study_name, storage, sampler=sampler, pruner=pruner)
+        self.n_trials, self._lock = n_trials, lock
+
+    def ask(self, fixed_distributions: dict[str, BaseDistribution] | None = None) -> optuna.Trial:
+        with self._lock:
+            counted = self.get_trials(deepcopy=False, states=BUDGET)
+            queued = any(t.state == TrialState.WAITING for t in counted)
+            if not queued and len(counted) >= self.n_trials:
+                raise StudyFull(f"{len(counted)} of {self.n_trials} trials finished or running")
+            return super().ask(fixed_distributions)
+
+
+class TrialSeeded(BaseSampler):
+    """The configured sampler, built afresh for each trial with ``seed + trial.number``: one
+    worker draws the same sequence on every run, a resumed study does not repeat earlier draws,
+    and workers sharing a study (distinct trial numbers) never draw alike."""
+
+    def __init__(self, make: Callable[[int], BaseSampler], seed: int) -> None:
+        self._make, self._seed = make, seed
+        self._inner = make(seed)
+
+    def before_trial(self, study: optuna.Study, trial: FrozenTrial) -> None:
+        self._inner = self._make(self._seed + trial.number)
+        self._inner.before_trial(study, trial)
+
+    def infer_relative_search_space(
+        self, study: optuna.Study, trial: FrozenTrial
+    ) -> dict[str, BaseDistribution]:
+        return self._inner.infer_relative_search_space(study, trial)
+
+    def sample_relative(
+        self, study: optuna.Study, trial: FrozenTrial, search_space: dict[str, BaseDistribution]
+    ) -> dict[str, Any]:
+        return self._inner.sample_relative(study, trial, search_space)
+
+    def sample_independent(
+        self,
+        study: optuna.Study,
+        trial: FrozenTrial,
+        param_name: str,
+        param_distribution: BaseDistribution,
+    ) -> Any:
+        return self._inner.sample_independent(study, trial, param_name, param_distribution)
+
+    def after_trial(
+        self,
+        study: optuna.Study,
+        trial: FrozenTrial,
+        state: TrialState,
+        values: Sequence[float] | None,
+    ) -> None:
+        self._inner.after_trial(study, trial, state, values)
+
+    def reseed_rng(self) -> None:
+        self._inner.reseed_rng()
 
 
 class TrialFailed(Exception):
@@ -104,8 +192,7 @@ def _override(key: str, value: Any) -> str:
     return f"{key}={json.dumps(value) if isinstance(value, str) and ' ' in value else value}"
 
 
-def _storage(url: str | None) -> RDBStorage:
-    url = url or f"sqlite:///{Path.cwd() / 'optuna.db'}"
+def _storage(url: str) -> RDBStorage:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
         return RDBStorage(
@@ -114,6 +201,26 @@ def _storage(url: str | None) -> RDBStorage:
             grace_period=120,
             heartbeat_stale_trial_callback=RetryHeartbeatStaleTrialCallback(max_retry=1),
         )
+
+
+def _storage_url(url: str | None) -> str:
+    return url or f"sqlite:///{Path.cwd() / 'optuna.db'}"
+
+
+def _workers_lock(url: str) -> contextlib.AbstractContextManager:
+    """An inter-process lock beside a sqlite storage (``<db>.workers.lock``); other RDBs have
+    none (two workers asking at the same instant may then add one trial too many)."""
+    if url.startswith("sqlite:///"):
+        db = Path(url[len("sqlite:///") :].split("?")[0]).resolve()
+        return FileLock(f"{db}.workers.lock", thread_local=False)
+    return contextlib.nullcontext()
+
+
+def _sampler(config: dict[str, Any]) -> BaseSampler:
+    """The configured sampler; one with a ``seed`` is seeded per trial (`TrialSeeded`)."""
+    if "seed" not in config or config["seed"] is None:
+        return instantiate(config)
+    return TrialSeeded(lambda seed: instantiate({**config, "seed": seed}), int(config["seed"]))
 
 
 def _parent(
@@ -138,7 +245,7 @@ def _parent(
                 study.study_name,
             )
     space = {k: json.dumps(OmegaConf.to_container(v)) for k, v in search.space.items()}
-    fixed = T.override_values(job_overrides)
+    fixed = {k: redact_credentials(str(v)) for k, v in T.override_values(job_overrides).items()}
     run_id = start_parent(
         client,
         exp_id,
@@ -146,9 +253,11 @@ def _parent(
         f"search {study.study_name}",
         {**fixed, **space},
         list(search.space),
-        OmegaConf.to_yaml(
-            OmegaConf.create(
-                {"search": OmegaConf.to_container(search), "job": OmegaConf.to_container(base)}
+        redact_credentials(  # e.g. a storage URL's password (search.storage)
+            OmegaConf.to_yaml(
+                OmegaConf.create(
+                    {"search": OmegaConf.to_container(search), "job": OmegaConf.to_container(base)}
+                )
             )
         ),
         tags={
@@ -165,10 +274,14 @@ def _requeue_interrupted(study: optuna.Study) -> None:
     """Run trials cut short by Ctrl-C / SIGTERM (failed trials whose job did not fail by itself)
     again, once each, with the same parameters."""
     done = set(study.user_attrs.get("requeued", []))
+    trials = study.get_trials(deepcopy=False)
+    retried = {RetryHeartbeatStaleTrialCallback.retried_trial_number(t) for t in trials}
     again = [
         t
-        for t in study.get_trials(deepcopy=False, states=(TrialState.FAIL,))
-        if not t.user_attrs.get("job_failed") and t.number not in done
+        for t in trials
+        if t.state == TrialState.FAIL
+        and not t.user_attrs.get("job_failed")
+        and t.number not in done | retried  # a stale trial the heartbeat already queued again
     ]
     for t in again:
         study.enqueue_trial(t.params, user_attrs={"retry_of": t.number})
@@ -207,6 +320,7 @@ def _objective(
             T.TRIAL: str(trial.number),
             "optuna.study": trial.study.study_name,
         }
+        trial.set_user_attr("worker", f"{socket.gethostname()}:{os.getpid()}")
         _run_trial(run_job, trial, cfg, tags, callbacks, client)
         return _trial_metric(trial, search)
 
@@ -277,20 +391,25 @@ def run_search(search: DictConfig, job_overrides: list[str], compose: Compose) -
     uri = resolve_tracking_uri(base.tracking.tracking_uri)
     exp_id = ensure_experiment(uri, base.tracking.experiment_name, base.tracking.artifact_location)
     client = MlflowClient(uri)
-    storage = _storage(search.storage)
-    sampler = OmegaConf.to_container(search.sampler)
-    if "seed" in sampler:  # a resumed study must not repeat the first run's random draws
-        sampler["seed"] += _n_trials(storage, search.study_name)
-    study = optuna.create_study(
+    url = _storage_url(search.storage)
+    storage, lock = _storage(url), _workers_lock(url)
+    optuna.create_study(
         study_name=search.study_name,
         storage=storage,
-        sampler=instantiate(sampler),
-        pruner=instantiate(search.pruner),
         direction=search.direction,
         load_if_exists=True,
     )
-    parent = _parent(client, exp_id, study, search, job_overrides, base)
-    _requeue_interrupted(study)
+    study = SharedStudy(
+        search.study_name,
+        storage,
+        _sampler(OmegaConf.to_container(search.sampler)),
+        instantiate(search.pruner),
+        search.n_trials,
+        lock,
+    )
+    with lock:  # one parent run and one requeue, whichever worker comes first
+        parent = _parent(client, exp_id, study, search, job_overrides, base)
+        _requeue_interrupted(study)
     done = len(study.get_trials(deepcopy=False, states=DONE))
     log.info(
         "study %s: %d of %d trials done; parent run %s in %s",
@@ -302,8 +421,8 @@ def run_search(search: DictConfig, job_overrides: list[str], compose: Compose) -
     )
     status = "FAILED"
     try:
-        with StopOnSignal() as stop:
-            study.optimize(
+        with StopOnSignal() as stop, contextlib.suppress(StudyFull):
+            study.optimize(  # at most this worker's share; fewer when others take trials
                 _objective(search, job_overrides, compose, parent, client),
                 n_trials=max(search.n_trials - done, 0),
                 timeout=search.timeout_s,
@@ -320,17 +439,10 @@ def run_search(search: DictConfig, job_overrides: list[str], compose: Compose) -
     return study
 
 
-def _n_trials(storage: RDBStorage, study_name: str) -> int:
-    try:
-        return len(
-            storage.get_all_trials(storage.get_study_id_from_name(study_name), deepcopy=False)
-        )
-    except KeyError:  # a new study
-        return 0
-
-
 def _finish(client: MlflowClient, parent: str, study: optuna.Study, status: str) -> None:
-    """Report over the children so far; the study's best trial as parent tags."""
+    """Report over the children so far; the study's best trial as parent tags. The parent is
+    ended by the last worker: while another worker's trial runs, it stays RUNNING."""
+    others = False
     try:
         with tempfile.TemporaryDirectory(prefix="ssprog-report-") as tmp:
             report_parent(client, parent, Path(tmp))
@@ -345,8 +457,15 @@ def _finish(client: MlflowClient, parent: str, study: optuna.Study, status: str)
             client.set_tag(parent, "optuna.best_trial", str(best.number))
             client.set_tag(parent, "optuna.best_run_id", best.user_attrs.get("mlflow_run_id", ""))
             client.log_metric(parent, "optuna_best_value", best.value)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            optuna.storages.fail_stale_trials(study)  # a dead worker's trial is not running
+        others = bool(study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)))
     finally:
-        client.set_terminated(parent, status)
+        if not others:
+            client.set_terminated(parent, status)
+        else:
+            log.info("parent run %s stays RUNNING: another worker's trial runs", parent)
 
 
 def _is_search_override(o: str) -> bool:

@@ -18,6 +18,8 @@ TRIAL = "optuna.trial"  # on search children: the Optuna trial number
 METRIC = "ssprog.metric"  # on parent runs: the metric that ranks the children
 DIRECTION = "ssprog.direction"  # on parent runs: "minimize" | "maximize"
 PARENT = "mlflow.parentRunId"
+REUSED = "model_reused_from"  # on sweep children that loaded a model another child trained
+MODEL_CACHE_ENV = "SSPROG_MODEL_CACHE"  # set per sweep job by the callback: its cache, or ""
 
 
 SWEPT_ENV = "SSPROG_SWEPT"  # set per job by the sweep callback: comma-separated swept keys

@@ -12,13 +12,22 @@ class System(ABC):
     """A controlled nonlinear ODE with named states, named inputs, parameters and an input box.
 
     Subclasses set ``state_names``, ``input_names`` and ``default_params`` and implement
-    :meth:`rhs`, vectorised over leading batch dimensions.
+    :meth:`rhs`, vectorised over leading batch dimensions. ``state_units`` / ``input_units``
+    (one unit for all, or one per state / input), ``time_unit`` and ``state_descriptions``
+    (optional long names) only label figures. ``nonnegative``: the states are concentrations
+    (a system of signed states sets it False); ``state_bounds``: optional plausible
+    [low, high] per state (None on either side: unbounded).
     """
 
     name: str = "system"
     state_names: tuple[str, ...] = ()
     input_names: tuple[str, ...] = ()
     default_params: Mapping[str, float] = {}
+    state_units: str | tuple[str, ...] = "a.u."
+    input_units: str | tuple[str, ...] = "a.u."
+    time_unit: str = "a.u."
+    state_descriptions: tuple[str, ...] = ()
+    nonnegative: bool = True
 
     def __init__(
         self,
@@ -28,6 +37,7 @@ class System(ABC):
         dt: float = 0.1,
         x0: Sequence[float] | None = None,
         max_step: float | None = None,
+        state_bounds: Sequence[Sequence[float | None]] | None = None,
     ) -> None:
         given = dict(params or {})
         unknown = sorted(set(given) - set(self.default_params))
@@ -60,6 +70,7 @@ class System(ABC):
             raise ValueError(
                 f"system.x0: expected {self.n_states} values, got shape {self.x0.shape}"
             )
+        self.state_bounds = _state_bounds(state_bounds, self.n_states)
 
     @property
     def n_states(self) -> int:
@@ -95,6 +106,37 @@ class System(ABC):
             f"(states: {', '.join(self.state_names)})"
         )
 
+    def state_unit(self, i: int) -> str:
+        """The unit of state ``i`` (figure labels)."""
+        units = self.state_units
+        return units if isinstance(units, str) else units[i]
+
+    def input_unit(self, j: int) -> str:
+        """The unit of input ``j`` (figure labels)."""
+        units = self.input_units
+        return units if isinstance(units, str) else units[j]
+
+    def state_label(self, i: int) -> str:
+        """An axis label for state ``i``: name, long name if any, unit (``x6 DNA:R (a.u.)``)."""
+        desc = self.state_descriptions[i] if i < len(self.state_descriptions) else ""
+        return f"{self.state_names[i]}{f' {desc}' if desc else ''} ({self.state_unit(i)})"
+
+    def input_label(self, j: int) -> str:
+        """An axis label for input ``j``: name and unit (``u0 (a.u.)``)."""
+        return f"{self.input_names[j]} ({self.input_unit(j)})"
+
+    def plausibility(self, x: np.ndarray, tol: float = 1e-9) -> dict[str, list[str]]:
+        """The states of one steady state ``x`` (n,) that cannot be: ``negative`` (where the
+        system is `nonnegative`, below -``tol``) and ``out_of_bounds`` (``state_bounds``)."""
+        x = np.asarray(x, float)
+        names = self.state_names
+        negative = [names[i] for i in np.flatnonzero(x < -tol)] if self.nonnegative else []
+        out: list[str] = []
+        if self.state_bounds is not None:
+            lo, hi = self.state_bounds.T
+            out = [names[i] for i in np.flatnonzero((x < lo - tol) | (x > hi + tol))]
+        return {"negative": negative, "out_of_bounds": out}
+
     def conservation_laws(self) -> np.ndarray | None:
         """Rows c with c @ f(x, u) == 0 for all x, u (conserved totals), or None."""
         return None
@@ -106,3 +148,24 @@ class System(ABC):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(n={self.n_states}, m={self.n_inputs}, dt={self.dt})"
+
+
+def _state_bounds(bounds: Sequence[Sequence[float | None]] | None, n: int) -> np.ndarray | None:
+    """``system.state_bounds`` as an (n, 2) array (None: -inf / inf), checked."""
+    if bounds is None:
+        return None
+    expected = f"system.state_bounds: expected {n} pairs [low, high] (numbers or null) or null"
+    try:
+        rows = [list(b) for b in bounds]
+        if len(rows) != n or any(len(r) != 2 for r in rows):
+            raise ValueError(expected)
+        out = np.array(
+            [[-np.inf if lo is None else lo, np.inf if hi is None else hi] for lo, hi in rows],
+            float,
+        )
+    except (TypeError, ValueError):
+        raise ValueError(f"{expected}, got {bounds!r}") from None
+    for i, (lo, hi) in enumerate(out):
+        if np.isnan(lo) or np.isnan(hi) or not lo <= hi:
+            raise ValueError(f"system.state_bounds[{i}]: low {lo} must not exceed high {hi}")
+    return out

@@ -31,6 +31,10 @@ class CombinatorialPromoter(System):
     name = "combinatorial_promoter"
     state_names = tuple(f"x{i}" for i in range(11))
     input_names = ("u0", "u1")
+    state_descriptions = (
+        "A", "R", "A*", "R:u1", "DNA", "DNA:A*", "DNA:R", "DNA:A*:R", "RNAP", "DNA:A*:RNAP",
+        "product",
+    )  # fmt: skip
     default_params = {
         "k1f": 0.01, "k1r": 0.09, "k2f": 0.005, "k2r": 0.2, "k3f": 0.55, "k3r": 0.1,
         "k4f": 0.184, "k4r": 0.002, "k5f": 0.092, "k5r": 0.25, "k6f": 0.82, "k6r": 0.15,

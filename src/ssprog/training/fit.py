@@ -16,6 +16,7 @@ from lightning.pytorch.utilities.exceptions import SIGTERMException
 from ssprog.data.datamodule import TrajectoryDataModule
 from ssprog.models.deepdmd import DeepKoopman
 from ssprog.training.lit_module import KoopmanLitModule, TrainingDiverged
+from ssprog.training.progress import progress_callbacks
 
 MONITOR = "val_multistep_rel_err"
 
@@ -125,7 +126,9 @@ def fit_deepdmd(
 
 
 def _trainer(trainer_cfg: Mapping[str, Any], logger: Any, callbacks: list) -> L.Trainer:
-    """The Lightning Trainer, with the options ``trainer_cfg`` sets (None: Lightning's)."""
+    """The Lightning Trainer, with the options ``trainer_cfg`` sets (None: Lightning's); the
+    progress bar where ``enable_progress_bar`` says so (None: on a terminal only, plain
+    lines every few epochs elsewhere, `ssprog.training.progress`)."""
     keys = (
         "max_epochs",
         "max_time",
@@ -134,13 +137,16 @@ def _trainer(trainer_cfg: Mapping[str, Any], logger: Any, callbacks: list) -> L.
         "gradient_clip_val",
         "check_val_every_n_epoch",
         "log_every_n_steps",
-        "enable_progress_bar",
         "deterministic",
     )
     kwargs = {k: trainer_cfg[k] for k in keys if trainer_cfg.get(k) is not None}
+    bar, lines = progress_callbacks(
+        trainer_cfg.get("enable_progress_bar"), kwargs.get("max_epochs"), MONITOR
+    )
     return L.Trainer(
         logger=logger if logger is not None else False,
-        callbacks=callbacks,
+        callbacks=[*callbacks, *lines],
+        enable_progress_bar=bar,
         enable_model_summary=False,
         num_sanity_val_steps=0,
         **kwargs,

@@ -36,3 +36,6 @@ dt: 25.0
 max_step: 0.1
 # free activator, repressor, promoter DNA and RNAP at 1, all complexes and product at 0
 x0: [1.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0]
+# plausible [low, high] per state (null: unbounded), e.g. [[0, 10], [0, null], ...]: a
+# predicted steady state outside is flagged in programming.json and the summary
+state_bounds: null

@@ -24,3 +24,6 @@ input_low: [0.0, 0.0]
 input_high: [10.0, 10.0]
 dt: 0.2
 x0: [0.0, 0.0, 0.0, 0.0, 0.0]
+# plausible [low, high] per state (null: unbounded), e.g. [[0, 10], [0, null], ...]: a
+# predicted steady state outside is flagged in programming.json and the summary
+state_bounds: null

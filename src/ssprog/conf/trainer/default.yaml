@@ -9,7 +9,8 @@ devices: 1
 gradient_clip_val: null
 check_val_every_n_epoch: 1
 log_every_n_steps: 10
-enable_progress_bar: true
+# null: Lightning's bar on a terminal, a line every ~10% of the epochs elsewhere (log files)
+enable_progress_bar: null
 early_stopping_patience: 30
 # FAILED after this many epochs in a row whose validation rollouts overflow (logged as inf);
 # an early model's long rollouts can overflow while training is fine (1: fail at the first)
