@@ -26,6 +26,7 @@ from ssprog.stages.ensemble import Trust
 from ssprog.stages.program import Programmed
 from ssprog.stages.verify import Verified
 from ssprog.systems import IFFL
+from ssprog.tracking import ensure_experiment
 from ssprog.training.fit import _trainer
 from ssprog.training.progress import (
     EpochLines,
@@ -254,3 +255,29 @@ def test_readme_names_the_run_leftovers():
     text = (ROOT / "README.md").read_text()
     line = next(ln for ln in text.splitlines() if "mlflow.db.lock" in ln)
     assert all(name in line for name in ("mlflow.db", "mlartifacts/", "outputs/"))
+
+
+def test_a_new_experiment_opens_on_the_runs_table_in_the_mlflow_ui(store):
+    """MLflow 3's UI shows an experiment without a kind as a GenAI one ("Send your first
+    trace"); ssprog's experiments say they hold model-development runs."""
+    exp_id = ensure_experiment(store, "kinds")
+    tags = mlflow.MlflowClient(store).get_experiment(exp_id).tags
+    assert tags.get("mlflow.experimentKind") == "custom_model_development"
+
+
+def test_a_grid_of_steady_states_reports_how_far_it_is(monkeypatch, caplog):
+    """The verification grid (one batched simulation) says how many inputs have settled."""
+    from ssprog import simulate
+
+    monkeypatch.setattr(simulate, "PROGRESS_EVERY_S", 0.0)
+    system, x0 = IFFL(), np.zeros(5)
+    u = np.random.default_rng(0).uniform(0, 10, size=(simulate.PROGRESS_MIN_INPUTS, 2))
+    with caplog.at_level(logging.INFO, logger="ssprog.simulate"):
+        simulate.simulate_to_steady_state(system, x0, u, max_time=60.0, chunk_steps=100)
+    lines = [r.getMessage() for r in caplog.records if r.name == "ssprog.simulate"]
+    assert lines and all(" of 256 inputs settled after " in ln for ln in lines)
+    assert "of at most 60 time units" in lines[-1]
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="ssprog.simulate"):  # a few inputs: quiet
+        simulate.simulate_to_steady_state(system, x0, u[:4], max_time=60.0)
+    assert not [r for r in caplog.records if r.name == "ssprog.simulate"]

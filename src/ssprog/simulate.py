@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import logging
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -10,6 +12,12 @@ import numpy as np
 from ssprog.systems.base import System
 
 InputSignal = np.ndarray | Callable[[float], np.ndarray]
+
+log = logging.getLogger(__name__)
+#: batches of at least this many inputs (grids) report their progress ...
+PROGRESS_MIN_INPUTS = 256
+#: ... at most this often (seconds of wall time)
+PROGRESS_EVERY_S = 5.0
 
 
 def _input_at(u: InputSignal, k: int, t: float) -> np.ndarray:
@@ -102,6 +110,8 @@ def simulate_to_steady_state(
     physical = np.ones(u.shape[0], bool)
     pieces = [x[:, None]] if keep_trajectory else []
     done = 0
+    report = u.shape[0] >= PROGRESS_MIN_INPUTS
+    last_report = time.monotonic()
     with np.errstate(over="ignore", invalid="ignore"):
         while done < max_steps:
             steps = min(chunk_steps, max_steps - done)
@@ -116,6 +126,15 @@ def simulate_to_steady_state(
                 pieces.append(traj[:, 1:])
             if np.all(reached | ~physical):
                 break
+            if report and time.monotonic() - last_report >= PROGRESS_EVERY_S:
+                last_report = time.monotonic()
+                log.info(
+                    "steady states: %d of %d inputs settled after %g of at most %g time units",
+                    int(reached.sum()),
+                    len(reached),
+                    done * system.dt,
+                    max_time,
+                )
     trajectory = np.concatenate(pieces, axis=1) if keep_trajectory else None
     return SteadyStateResult(
         x=x, reached=reached, physical=physical, n_steps=done, trajectory=trajectory

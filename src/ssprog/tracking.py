@@ -110,6 +110,11 @@ def env_defaults(values: Mapping[str, str]) -> Iterator[None]:
             os.environ.pop(k, None)
 
 
+#: MLflow 3's UI opens an experiment without a kind on its GenAI "first trace" page; this kind
+#: opens it on the runs table
+EXPERIMENT_TAGS = {"mlflow.experimentKind": "custom_model_development"}
+
+
 def _ensure_experiment(uri: str, name: str, artifact_location: str | None) -> str:
     # fail fast when a server is unreachable: no retries for this first request only (the
     # job's own requests keep MLflow's retries, so an overnight sweep survives a blip)
@@ -133,7 +138,7 @@ def _get_or_create_experiment(uri: str, name: str, artifact_location: str | None
             return exp.experiment_id
         loc = artifact_location or default_artifact_location(uri)
         try:
-            return client.create_experiment(name, artifact_location=loc)
+            return client.create_experiment(name, artifact_location=loc, tags=EXPERIMENT_TAGS)
         except mlflow.exceptions.MlflowException:
             exp = client.get_experiment_by_name(name)  # created concurrently
             if exp is None:
