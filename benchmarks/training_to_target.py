@@ -21,8 +21,8 @@ from hydra.utils import instantiate
 from ssprog.conf import CONF_DIR
 from ssprog.config.validate import estimator_node, validate
 from ssprog.data.datamodule import TrajectoryDataModule
-from ssprog.data.trajectories import Standardizer, split_trajectories
 from ssprog.evaluation import relative_errors
+from ssprog.stages.data import prepare_data
 from ssprog.training.lit_module import KoopmanLitModule
 
 
@@ -58,10 +58,8 @@ def main() -> None:
         cfg = compose("config", overrides=[f"seed={args.seed}", *args.overrides])
     v = validate(cfg)
     L.seed_everything(args.seed, verbose=False)
-    data = instantiate(cfg.dataset.generator, system=v.system, seed=args.seed, _convert_="all")
-    sp = split_trajectories(data.n_trajectories, cfg.dataset.n_val, cfg.dataset.n_test, args.seed)
-    train, val, test = (data.subset(i) for i in (sp.train, sp.val, sp.test))
-    xs, us = Standardizer.fit(train.X), Standardizer.fit(train.U)
+    d = prepare_data(v.data_source, v.system, cfg.dataset.n_val, cfg.dataset.n_test, args.seed)
+    train, val, test, xs, us = d.train, d.val, d.test, d.x_scaler, d.u_scaler
     net = instantiate(estimator_node(cfg.model), _convert_="all")
     net.fit_observables(xs.transform(train.X), us.transform(train.U), xs, us)
     dm = TrajectoryDataModule(

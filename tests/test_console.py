@@ -203,14 +203,17 @@ def test_summary_rows_say_what_the_run_found_and_how_to_open_it():
     assert "relift gap 1e-06" in got["trust"]
     assert got["plausibility"] == "negative: x1"
     assert got["open"] == "mlflow ui --backend-store-uri sqlite:////tmp/h3/mlflow.db"
-    assert got["url"] == "http://127.0.0.1:5000/#/experiments/7/runs/abc123"
+    assert got["url"] == (
+        "http://127.0.0.1:5000/#/experiments/7/runs/abc123?workflowType=machine_learning"
+    )
     text = summary_text(rows)
     assert 8 <= len(text.splitlines()) <= 12
 
 
 def test_ui_links_of_a_tracking_server():
     command, url = ui_links("http://tracking-host:5000/", "3", "r1")
-    assert command is None and url == "http://tracking-host:5000/#/experiments/3/runs/r1"
+    assert command is None
+    assert url == "http://tracking-host:5000/#/experiments/3/runs/r1?workflowType=machine_learning"
 
 
 @pytest.mark.slow

@@ -111,9 +111,11 @@ def figure(df: pd.DataFrame, path: Path) -> None:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--seeds", type=int, nargs="+", default=[0])
+    p.add_argument("--seeds", type=int, nargs="+", help="default: 0 (with --report-only: all)")
     p.add_argument("--store", type=Path, default=Path("/work/scratch/loop"))
-    p.add_argument("--strategies", nargs="+", default=list(STRATEGIES))
+    p.add_argument(
+        "--strategies", nargs="+", help=f"default: {list(STRATEGIES)} (--report-only: all)"
+    )
     p.add_argument("--report-only", action="store_true", help="table + figure of --results")
     p.add_argument(
         "--set", nargs="*", default=[], help="more overrides, e.g. loop.explore_radius=0.1"
@@ -130,11 +132,13 @@ def main() -> None:
     logging.getLogger("lightning.pytorch").setLevel(logging.WARNING)
     warnings.filterwarnings("ignore")
     a.store.mkdir(parents=True, exist_ok=True)
-    df = (
-        pd.concat([pd.read_csv(f) for f in a.results], ignore_index=True)
-        if a.report_only
-        else run(a.seeds, a.store, tuple(a.strategies), a.results[0], a.set, a.label)
-    )
+    if a.report_only:
+        df = pd.concat([pd.read_csv(f) for f in a.results], ignore_index=True)
+        df = df[df.seed.isin(a.seeds)] if a.seeds else df
+        df = df[df.strategy.isin(a.strategies)] if a.strategies else df
+    else:
+        strategies = tuple(a.strategies or STRATEGIES)
+        df = run(a.seeds or [0], a.store, strategies, a.results[0], a.set, a.label)
     (HERE / "table.md").write_text(table(df))
     figure(df, HERE / "regret_vs_experiments.png")
     print(table(df))

@@ -6,7 +6,9 @@ fixed (least squares on [f(x, u); C x - C x0]) and `class_spectrum` gives the
 eigenvalues of the Jacobian restricted to the class (N^T J N, N an orthonormal basis of ker C).
 `attracting_equilibria` accepts a root as the steady state reached from x0 only when it is
 physical, solves f = 0 to tolerance, is attracting on the class (all restricted eigenvalues with
-negative real part) and the simulated trajectory keeps approaching it.
+negative real part) and the simulated trajectory keeps approaching it. `max_real_eigenvalues`
+gives the same test for a batch of states (every steady state the verification accepts; without
+conservation laws the class is the whole state space).
 """
 
 from __future__ import annotations
@@ -27,7 +29,10 @@ def class_basis(C: np.ndarray | None, n: int) -> np.ndarray:
 
 
 def jacobian(system: System, x: np.ndarray, u: np.ndarray, h: float = 1e-6) -> np.ndarray:
-    """Central-difference Jacobian df/dx at one state x (n,) under input u (m,)."""
+    """Jacobian df/dx at one state x (n,) under input u (m,): the system's own
+    `System.jacobian` where it overrides it, else central differences of step h max(1, |x|)."""
+    if type(system).jacobian is not System.jacobian:
+        return np.asarray(system.jacobian(np.asarray(x, float), np.asarray(u, float)))
     n = len(x)
     step = h * np.maximum(1.0, np.abs(x))
     pts = np.concatenate([x + np.diag(step), x - np.diag(step)])
@@ -39,6 +44,25 @@ def class_spectrum(system: System, x: np.ndarray, u: np.ndarray) -> np.ndarray:
     """Eigenvalues of the Jacobian restricted to the conservation class through x."""
     N = class_basis(system.conservation_laws(), system.n_states)
     return np.linalg.eigvals(N.T @ jacobian(system, x, u) @ N)
+
+
+def max_real_eigenvalues(system: System, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Largest real part of the class-restricted spectrum at each state ``x`` (B, n) under
+    ``u`` (B, m), from one batched `System.jacobian` call; NaN where x is not finite."""
+    x = np.atleast_2d(np.asarray(x, float))
+    u = np.broadcast_to(np.asarray(u, float), (len(x), system.n_inputs))
+    out = np.full(len(x), np.nan)
+    finite = np.all(np.isfinite(x), axis=1)
+    if finite.any():
+        N = class_basis(system.conservation_laws(), system.n_states)
+        with np.errstate(over="ignore", invalid="ignore"):
+            J = np.asarray(system.jacobian(x[finite], u[finite]))
+        ok = np.all(np.isfinite(J), axis=(1, 2))
+        eig = np.full(len(J), np.nan)
+        if ok.any():
+            eig[ok] = np.linalg.eigvals(N.T @ J[ok] @ N).real.max(axis=1)
+        out[finite] = eig
+    return out
 
 
 def solve_on_class(

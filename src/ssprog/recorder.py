@@ -46,7 +46,7 @@ def programming_report(
     out: dict[str, Any] = {
         "target": objective.describe(),
         "sense": objective.sense,
-        "status": status or ("ok" if verified is not None else "started"),
+        "status": status or (verified.status if verified is not None else "started"),
     }
     if programmed is not None:
         p = programmed.result
@@ -77,6 +77,7 @@ def programming_report(
             steady_state_rel_err_at_u_star=v.ss_rel_err,
             random_inputs=v.random_inputs(),
             x0=np.asarray(x0).tolist(),
+            **v.stability_report(),
         )
     if reason is not None:
         out["reason"] = reason
@@ -260,7 +261,7 @@ class RunRecorder:
         )
         self.tags(
             {
-                "program_status": "ok",
+                "program_status": v.status,
                 "u_star_at_vertex": str(p.at_vertex),
                 "true_optimum": "from this process's cache" if v.optimum_cached else "computed",
             }
@@ -312,13 +313,17 @@ class RunRecorder:
 UI_ADDRESS = "http://127.0.0.1:5000"
 
 
+#: MLflow 3's UI opens in its GenAI view (a "send your first trace" page) unless told otherwise
+UI_VIEW = "?workflowType=machine_learning"
+
+
 def ui_links(uri: str, experiment_id: str, run_id: str) -> tuple[str | None, str]:
     """The command that serves the store ``uri`` in the MLflow UI (None for a tracking
     server, which serves itself) and the run's address in that UI."""
     server = uri.startswith(("http://", "https://"))
     base = uri.rstrip("/") if server else UI_ADDRESS
     command = None if server else f"mlflow ui --backend-store-uri {uri}"
-    return command, f"{base}/#/experiments/{experiment_id}/runs/{run_id}"
+    return command, f"{base}/#/experiments/{experiment_id}/runs/{run_id}{UI_VIEW}"
 
 
 def _vector(u: Any) -> str:
@@ -359,15 +364,23 @@ def summary_lines(
     if programmed.plausibility is None:
         plausible = "not checked"
     command, url = ui_links(uri, experiment_id, run_id)
+    state = f"finished, program {v.status}"
+    optimum = f"true optimum {v.optimum.value:.5g} at {_vector(v.optimum.u)}"
+    regret = f"{v.regret:.3%} ({optimum})"
+    if v.status == "unstable":
+        regret = (
+            f"none: the true system stops at an unstable equilibrium {_vector(v.x_true)} under "
+            f"u* (largest real eigenvalue part {v.max_real_eig:.3g}) ({optimum})"
+        )
+    elif v.status == "multistable" and v.steady_states:
+        found = ", ".join(f"{_vector(s['x'])} ({s['regret']:.3%})" for s in v.steady_states)
+        regret += f"; multistable at u*: {len(v.steady_states)} stable steady states {found}"
     rows = [
-        ("status", f"finished, program ok ({run_name})" if run_name else "finished, program ok"),
+        ("status", f"{state} ({run_name})" if run_name else state),
         ("test error", f"{test_error:.2%} (mean multi-step relative error, test trajectories)"),
         ("u*", _vector(p.u_star) + (f" ({'; '.join(where)})" if where else "")),
         ("objective", objective),
-        (
-            "regret",
-            f"{v.regret:.3%} (true optimum {v.optimum.value:.5g} at {_vector(v.optimum.u)})",
-        ),
+        ("regret", regret),
         ("trust", trust_text),
         ("plausibility", plausible),
         ("run", f"{run_id} in {uri}"),

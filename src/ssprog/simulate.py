@@ -1,4 +1,5 @@
-"""Fixed-step RK4 integration of a `System`, vectorised over all trajectories at once."""
+"""Integration of a `System`, vectorised over all trajectories at once: fixed-step RK4, and
+scipy's adaptive implicit methods on the stacked system for stiff systems (`stiff`)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.integrate import solve_ivp
+from scipy.sparse import bsr_matrix
 
 from ssprog.systems.base import System
 
@@ -25,6 +28,13 @@ def _input_at(u: InputSignal, k: int, t: float) -> np.ndarray:
     if callable(u):
         return np.asarray(u(t), float)
     return u[:, k] if u.ndim == 3 else u
+
+
+def _signal(u: InputSignal) -> Callable[[float], np.ndarray]:
+    """``u`` as a function of time: a callable as given (float64), a constant array held."""
+    if callable(u):
+        return lambda t: np.asarray(u(t), float)
+    return lambda _t: u
 
 
 def rk4(
@@ -73,6 +83,102 @@ def rk4(
             k4 = f(x + h * k3, u3)
             x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         out[:, k + 1] = x
+    return out
+
+
+#: solve_ivp method of each stiff ``system.integrator``
+STIFF_METHODS = {"bdf": "BDF", "radau": "Radau"}
+#: tolerances of the stiff path: per trajectory within 1e-5 relative of a rtol 1e-10 reference
+STIFF_RTOL = 1e-8
+STIFF_ATOL = 1e-10
+
+
+def simulate(
+    system: System,
+    x0: np.ndarray,
+    u: InputSignal,
+    n_steps: int,
+    dt: float | None = None,
+    substeps: int = 1,
+) -> np.ndarray:
+    """`rk4` or `stiff`, as ``system.integrator`` says (``substeps``: RK4 only)."""
+    if system.integrator == "rk4":
+        return rk4(system, x0, u, n_steps, dt=dt, substeps=substeps)
+    return stiff(system, x0, u, n_steps, dt=dt, method=system.integrator)
+
+
+def stiff(
+    system: System,
+    x0: np.ndarray,
+    u: InputSignal,
+    n_steps: int,
+    dt: float | None = None,
+    method: str = "bdf",
+    rtol: float = STIFF_RTOL,
+    atol: float = STIFF_ATOL,
+) -> np.ndarray:
+    """`rk4`'s contract with scipy's implicit ``method`` (``bdf`` / ``radau``) in place of RK4.
+
+    All N trajectories form one stacked ODE of N n states with a block-diagonal sparse Jacobian
+    (`System.jacobian`), solved adaptively. A callable ``u(t)`` is evaluated inside the solver;
+    a zero-order-hold sequence (N, n_steps, m) restarts the solver wherever the input changes,
+    so each sample interval is integrated under its own input. Returns (N, n_steps + 1, n).
+    """
+    dt = system.dt if dt is None else float(dt)
+    if dt <= 0:
+        raise ValueError(f"dt must be > 0, got {dt}")
+    if n_steps < 0:
+        raise ValueError(f"need n_steps >= 0, got {n_steps}")
+    if method not in STIFF_METHODS:
+        raise ValueError(f"method must be one of {list(STIFF_METHODS)}, got {method!r}")
+    x = np.atleast_2d(np.asarray(x0, dtype=np.float64)).copy()
+    N, n = x.shape
+    out = np.empty((N, n_steps + 1, n))
+    out[:, 0] = x
+    if n_steps == 0:
+        return out
+    if callable(u):
+        pieces = [(0, n_steps, u)]
+    else:
+        u = np.asarray(u, dtype=np.float64)
+        if u.ndim == 1:
+            u = np.broadcast_to(u, (N, u.shape[0]))
+        if u.ndim == 2:
+            pieces = [(0, n_steps, u)]
+        else:
+            if u.shape[1] < n_steps:
+                raise ValueError(f"input sequence has {u.shape[1]} steps, need {n_steps}")
+            change = [0, *(k for k in range(1, n_steps) if np.any(u[:, k] != u[:, k - 1]))]
+            ends = [*change[1:], n_steps]
+            pieces = [(a, b, u[:, a]) for a, b in zip(change, ends, strict=True)]
+    block = (np.arange(N), np.arange(N + 1))
+    for start, stop, ui in pieces:
+        at = _signal(ui)
+
+        def fun(t: float, y: np.ndarray, at=at) -> np.ndarray:
+            return system.rhs(y.reshape(N, n), at(t)).ravel()
+
+        def jac(t: float, y: np.ndarray, at=at) -> bsr_matrix:
+            J = system.jacobian(y.reshape(N, n), at(t))
+            return bsr_matrix((J, *block), shape=(N * n, N * n))
+
+        t_eval = np.arange(start, stop + 1) * dt
+        sol = solve_ivp(
+            fun,
+            (t_eval[0], t_eval[-1]),
+            x.ravel(),
+            method=STIFF_METHODS[method],
+            t_eval=t_eval,
+            rtol=rtol,
+            atol=atol,
+            jac=jac,
+        )
+        if not sol.success:
+            raise RuntimeError(
+                f"system.integrator={method}: {sol.message} (sample steps {start}-{stop})"
+            )
+        out[:, start + 1 : stop + 1] = sol.y[:, 1:].T.reshape(-1, N, n).transpose(1, 0, 2)
+        x = out[:, stop]
     return out
 
 

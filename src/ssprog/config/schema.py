@@ -25,6 +25,8 @@ class SystemConfig:
     # plausible [low, high] per state (null on a side: unbounded); u*'s predicted steady state
     # outside is flagged (plausibility in programming.json and the summary), null: none
     state_bounds: list[Any] | None = None  # checked by System (nested types: OmegaConf)
+    # data generation: rk4 (fixed steps, max_step) | bdf | radau (scipy, adaptive implicit)
+    integrator: str = "rk4"
 
 
 @dataclass
@@ -233,6 +235,11 @@ class TrainerConfig:
     early_stopping_patience: int | None = 30
     diverge_patience: int = 3  # epochs in a row with overflowing validation rollouts -> FAILED
     deterministic: bool = True
+    # training speed, opt-in (benchmarks/README.md, issue 21): windows drawn per
+    # epoch (null: all), batches indexed from tensors (no DataLoader), each window lifted once
+    windows_per_epoch: int | None = None
+    tensor_batches: bool = False
+    reuse_lifts: bool = False
 
 
 @dataclass
@@ -244,6 +251,8 @@ class VerifyConfig:
     true_grid: int = 41
     n_refine: int = 3
     n_random: int = 10
+    # initial states that probe u* for other stable steady states (multistability; 0: none)
+    n_initial_states: int = 8
 
 
 @dataclass
@@ -336,7 +345,7 @@ class LoopConfig:
     max_rounds: int = 5
     tol: float = 0.01  # stop when u_star_interval_rel_width < tol
     explore: int = 1  # extra experiments per round where the members disagree most
-    explore_radius: float = 1.0  # explore within this fraction of each input's range of u*
+    explore_radius: float = 0.1  # explore within this fraction of each input's range of u*
     strategy: str = "program"  # program | random | sobol: where the new experiments go
     n_candidates: int = 256  # scrambled-Sobol candidate inputs scored by the members' spread
     next: str | None = None  # CSV path: write the next design there and stop (measured data)

@@ -72,6 +72,7 @@ LOWER: dict[str, tuple[float, bool]] = {
     "program.verify.true_grid": (2, False),
     "program.verify.n_refine": (0, False),
     "program.verify.n_random": (0, False),
+    "program.verify.n_initial_states": (0, False),
     "loop.initial_trajectories": (1, False),
     "loop.max_rounds": (1, False),
     "loop.tol": (0, True),

@@ -8,7 +8,7 @@ import numpy as np
 from scipy.linalg import qr
 
 from ssprog.data.trajectories import TrajectoryData
-from ssprog.simulate import rk4
+from ssprog.simulate import simulate
 from ssprog.systems.base import System
 
 
@@ -73,6 +73,7 @@ def step_inputs(
     Inputs are uniform in the system's input box; ``n_steps`` samples are taken per trajectory
     (so each holds ``n_steps - 1`` transitions, as in the paper's 100 time steps).
     ``on_class``: initial states on the conservation class of ``system.x0`` (`onto_class`).
+    Simulated with ``system.integrator`` (`ssprog.simulate.simulate`; ``substeps``: RK4 only).
     """
     _check_counts(n_trajectories, n_steps)
     rng = np.random.default_rng(seed)
@@ -82,7 +83,7 @@ def step_inputs(
         raise ValueError(f"dataset.n_unforced must be >= 0, got {n_unforced}")
     x0 = np.vstack([x0, _initial_states(system, n_unforced, x0_low, x0_high, rng, on_class)])
     u = np.vstack([u, np.zeros((n_unforced, system.n_inputs))])
-    X = rk4(system, x0, u, n_steps - 1, substeps=substeps)
+    X = simulate(system, x0, u, n_steps - 1, substeps=substeps)
     U = np.repeat(u[:, None], n_steps - 1, axis=1)
     return TrajectoryData(X, U, system.dt, system.state_names, system.input_names)
 
@@ -131,8 +132,9 @@ def ramp_inputs(
     box's lower bound (inducer added at t = 0) and rises to one such draw, so the end values are
     uniform (or log-uniform) instead of the larger of two draws. ``start="below"``: the end value
     is one draw and the start value is uniform (log-uniform) between the lower bound and it, so
-    end values are uniform and starts still vary. The simulation evaluates u(t)
-    inside every RK4 stage; the recorded per-step input is its value at the middle of each
+    end values are uniform and starts still vary. The simulation (``system.integrator``,
+    `ssprog.simulate.simulate`) evaluates u(t) inside every RK4 stage or solver step; the
+    recorded per-step input is its value at the middle of each
     sample interval. ``on_class``: initial states on the conservation class of ``system.x0``
     (`onto_class`), so every trajectory has the totals the program is solved for.
     """
@@ -162,7 +164,7 @@ def ramp_inputs(
     def u(t: float) -> np.ndarray:
         return lo + rise * -np.expm1(-t / tau)
 
-    X = rk4(system, x0, u, n_steps - 1, substeps=substeps)
+    X = simulate(system, x0, u, n_steps - 1, substeps=substeps)
     mid = (np.arange(n_steps - 1) + 0.5) * system.dt
     U = np.stack([u(t) for t in mid], axis=1)
     return TrajectoryData(X, U, system.dt, system.state_names, system.input_names)

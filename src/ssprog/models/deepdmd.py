@@ -384,10 +384,39 @@ class DeepKoopman(nn.Module):
         pad = torch.zeros(nl, nl, ml - k, dtype=self.Kxu.dtype)
         return torch.cat([blocks, pad], 2).reshape(nl, nl * ml)
 
-    def loss(self, z: torch.Tensor, v: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Loss terms on windows z (B, H + 1, n), v (B, H, m) of scaled data."""
+    def _lifted_rollout(
+        self, psi: torch.Tensor, v: torch.Tensor, pu: torch.Tensor, drive: torch.Tensor | None
+    ) -> torch.Tensor:
+        """`rollout` from the lifted state psi (B, nL) with psi_u(v) ``pu`` (B, T, mL) given;
+        ``drive``: Ku psi_u (B, T, nL) of the additive form, if computed (one matmul, not T)."""
+        out = []
+        for k in range(v.shape[1]):
+            if drive is None:
+                psi = self.step(psi, v[:, k], pu[:, k])
+            else:
+                psi = psi @ self.Kx.T + drive[:, k]
+            out.append(psi[..., : self.n_states])
+        return torch.stack(out, dim=1)
+
+    def loss(
+        self, z: torch.Tensor, v: torch.Tensor, reuse_lifts: bool = False
+    ) -> dict[str, torch.Tensor]:
+        """Loss terms on windows z (B, H + 1, n), v (B, H, m) of scaled data.
+
+        ``reuse_lifts``: the multi-step rollout starts from the one-step term's psi_x(z_0) and
+        psi_u(v) (and, additive without ``conserve``, its Ku psi_u) instead of lifting again:
+        the same loss up to round-off, fewer network evaluations (off: the original path)."""
         psi = self.psi_x(z)
-        pred = self.step(psi[:, :-1], v)
+        pu = drive = None
+        if not reuse_lifts:
+            pred = self.step(psi[:, :-1], v)
+        elif self.mixed == "none" and not self.conserve:
+            pu = self.psi_u(v)
+            drive = pu @ self.Ku.T
+            pred = psi[:, :-1] @ self.Kx.T + drive
+        else:
+            pu = self.psi_u(v)
+            pred = self.step(psi[:, :-1], v, pu)
         one_step = (psi[:, 1:] - pred).pow(2).mean()
         terms = {"one_step": one_step}
         total = one_step
@@ -396,7 +425,12 @@ class DeepKoopman(nn.Module):
             self._projector()  # refuse to train a conserving model without its rows
         if self.multistep_weight > 0:
             h = min(self.horizon, v.shape[1])
-            multi = (self.rollout(z[:, 0], v[:, :h]) - z[:, 1 : h + 1]).pow(2).mean()
+            if reuse_lifts:
+                d = None if drive is None else drive[:, :h]
+                roll = self._lifted_rollout(psi[:, 0], v[:, :h], pu[:, :h], d)
+            else:
+                roll = self.rollout(z[:, 0], v[:, :h])
+            multi = (roll - z[:, 1 : h + 1]).pow(2).mean()
             terms["multistep"] = multi
             total = total + self.multistep_weight * multi
         if self.stability_weight > 0:
@@ -474,6 +508,8 @@ class DeepKoopman(nn.Module):
             window=self.horizon,
             batch_size=s.batch_size,
             seed=s.seed,
+            windows_per_epoch=s.trainer.get("windows_per_epoch"),
+            tensor_batches=bool(s.trainer.get("tensor_batches")),
         )
         return fit_deepdmd(
             self,

@@ -1,5 +1,7 @@
 """Stage 5: u* applied to the TRUE nonlinear system, against the true optimum and against the
-model's predictions at random inputs."""
+model's predictions at random inputs; the state reached at u* must attract (else ``unstable``),
+and initial states drawn around the verification's states probe u* for other stable steady
+states (``multistable``)."""
 
 from __future__ import annotations
 
@@ -11,15 +13,28 @@ from typing import Any
 
 import numpy as np
 
+from ssprog.equilibria import max_real_eigenvalues
 from ssprog.programming.objectives import Objective
 from ssprog.simulate import SteadyStateResult
 from ssprog.stages.program import Programmed
 from ssprog.systems.base import System
-from ssprog.verification import TrueOptimum, steady_state_or_raise, true_steady_state
+from ssprog.verification import (
+    Multistability,
+    TrueOptimum,
+    UnstableSteadyState,
+    multistability,
+    probe_starts,
+    steady_state_or_raise,
+    true_steady_state,
+)
 
 #: the true optimum of the job and whether it came from a cache
 OptimumSource = Callable[[], tuple[TrueOptimum, bool]]
 log = logging.getLogger(__name__)
+#: `Verified.status`: u* settles at the one stable steady state found; the state reached from
+#: x0 at u* does not attract (no regret); several stable steady states at u* (the regret is the
+#: one from x0)
+OK, UNSTABLE, MULTISTABLE = "ok", "unstable", "multistable"
 
 
 @dataclass(frozen=True)
@@ -31,6 +46,7 @@ class VerifySettings:
     true_grid: int
     n_refine: int
     n_random: int
+    n_initial_states: int
 
     @classmethod
     def from_mapping(cls, verify: Mapping[str, Any]) -> VerifySettings:
@@ -53,6 +69,10 @@ class Verified:
     true_random: SteadyStateResult
     random_ok: np.ndarray
     random_rel_err: np.ndarray
+    status: str = OK
+    max_real_eig: float = float("nan")  # at x_true, on the conservation class if any
+    probe: Multistability | None = None
+    steady_states: list[dict[str, Any]] | None = None  # every stable one found at u*
 
     def random_inputs(self) -> list[dict[str, Any]]:
         """Predicted against true steady state at each random input (``programming.json``)."""
@@ -74,6 +94,24 @@ class Verified:
             }
             for u, p, t, r, e in rows
         ]
+
+    def stability_report(self) -> dict[str, Any]:
+        """The stability of the state reached at u* and the probe's steady states
+        (``programming.json``)."""
+        out: dict[str, Any] = {
+            "stable_at_u_star": self.status != UNSTABLE,
+            "max_real_eig_at_u_star": self.max_real_eig,
+        }
+        if self.optimum.grid_unstable is not None:
+            out["true_optimum_grid_unstable"] = int(np.sum(self.optimum.grid_unstable))
+        if self.probe is not None:
+            out["multistability"] = {
+                "multistable": self.probe.multistable,
+                "initial_states": self.probe.starts.tolist(),
+                "unsettled": self.probe.unsettled,
+                "steady_states": self.steady_states,
+            }
+        return out
 
     def random_mean_error(self) -> float:
         """Mean relative steady-state error over the random inputs that settled."""
@@ -97,12 +135,20 @@ def verify_u_star(
     seed: int,
 ) -> Verified:
     """Simulate the true system at u* from ``system.x0`` (raises `NoSteadyState` when it does
-    not settle), compare with the true optimum and check the model at ``settings.n_random``
-    random inputs (drawn with ``seed + 1``)."""
-    s, x0 = settings, system.x0
-    u_text = np.round(programmed.u_star, 4).tolist()
+    not settle; status ``unstable``, no regret, where it stops at an equilibrium that does not
+    attract), compare with the true optimum, check the model at ``settings.n_random`` random
+    inputs (drawn with ``seed + 1``) and probe u* from ``settings.n_initial_states`` initial
+    states (drawn with ``seed + 2``; status ``multistable`` where they settle apart)."""
+    s, x0, u_star = settings, system.x0, programmed.u_star
+    u_text = np.round(u_star, 4).tolist()
     log.info("verify: true system at u* = %s (up to %g time units)", u_text, s.max_time)
-    x_true = steady_state_or_raise(system, programmed.u_star, x0, tol=s.tol, max_time=s.max_time)
+    status = OK
+    try:
+        x_true = steady_state_or_raise(system, u_star, x0, tol=s.tol, max_time=s.max_time)
+        eig = float(max_real_eigenvalues(system, x_true[None], u_star[None])[0])
+    except UnstableSteadyState as err:
+        x_true, eig, status = err.x, err.max_real_eig, UNSTABLE
+        log.warning("verify: %s; no regret is reported", err)
     n = s.true_grid**system.n_inputs
     log.info(
         "verify: true optimum over a %s grid (%d true steady states), refined from its %d "
@@ -125,22 +171,86 @@ def verify_u_star(
     u_rand = rng.uniform(system.input_low, system.input_high, size=(s.n_random, system.n_inputs))
     rand = true_steady_state(system, u_rand, x0, tol=s.tol, max_time=s.max_time)
     pred_rand = programmed.ss_map.numpy(u_rand)
-    ok = rand.reached & rand.physical
+    ok = rand.stable
     rand_err = np.linalg.norm(pred_rand - rand.x, axis=1) / np.maximum(
         np.linalg.norm(rand.x, axis=1), 1e-12
     )
     x_pred = programmed.result.x_pred
     ss_err = float(np.linalg.norm(x_pred - x_true) / max(np.linalg.norm(x_true), 1e-12))
+    regret = objective.regret(opt.value, j_star) if status == OK else float("nan")
+    probe, states = None, None
+    if s.n_initial_states > 0:
+        probe = _probe(system, u_star, x_true, status == OK, opt, rand.x[ok], s, seed + 2)
+        states = [
+            {
+                "x": x.tolist(),
+                "objective": float(objective.value(x)),
+                "regret": objective.regret(opt.value, float(objective.value(x))),
+                "initial_states_reaching_it": int(c),
+            }
+            for x, c in zip(probe.states, probe.counts, strict=True)
+        ]
+        if status == OK and probe.multistable:
+            status = MULTISTABLE
+            log.warning(
+                "verify: u* is multistable: %d stable steady states from %d initial states "
+                "(%s); the regret is the one from system.x0",
+                len(probe.states),
+                len(probe.starts),
+                "; ".join(str(np.round(x, 4).tolist()) for x in probe.states),
+            )
     return Verified(
         x_true,
         j_star,
         opt,
         cached,
-        objective.regret(opt.value, j_star),
+        regret,
         ss_err,
         u_rand,
         pred_rand,
         rand,
         ok,
         rand_err,
+        status,
+        eig,
+        probe,
+        states,
+    )
+
+
+def _probe(
+    system: System,
+    u_star: np.ndarray,
+    x_true: np.ndarray,
+    stable: bool,
+    opt: TrueOptimum,
+    x_random: np.ndarray,
+    settings: VerifySettings,
+    seed: int,
+) -> Multistability:
+    """The multistability probe at u*: initial states drawn in the box around x0 and every
+    stable true steady state of the verification (grid, random inputs, u*), widened by half
+    its span on each side (not below 0 for concentrations, within ``system.state_bounds``)."""
+    x0 = system.x0
+    seen = np.vstack([x0, x_true, opt.grid_x[opt.grid_ok], x_random])
+    seen = seen[np.all(np.isfinite(seen), axis=1)]
+    lo, hi = seen.min(axis=0), seen.max(axis=0)
+    low, high = lo - 0.5 * (hi - lo), hi + 0.5 * (hi - lo)
+    if system.nonnegative:
+        low = np.maximum(low, 0.0)
+    if system.state_bounds is not None:
+        b_lo, b_hi = system.state_bounds.T
+        low, high = np.clip(low, b_lo, b_hi), np.clip(high, b_lo, b_hi)
+    grid = opt.grid_x[opt.grid_ok]
+    center = grid.mean(axis=0) if len(grid) else x0  # on the class of x0 (simulated from it)
+    starts = probe_starts(system, x0, low, high, settings.n_initial_states, seed, center)
+    log.info("verify: u* probed from %d initial states for other steady states", len(starts))
+    return multistability(
+        system,
+        u_star,
+        x0,
+        starts,
+        tol=settings.tol,
+        max_time=settings.max_time,
+        x_first=x_true if stable else None,
     )

@@ -7,6 +7,9 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+#: ``system.integrator`` choices: fixed-step RK4, or scipy's implicit BDF / Radau (stiff systems)
+INTEGRATORS = ("rk4", "bdf", "radau")
+
 
 class System(ABC):
     """A controlled nonlinear ODE with named states, named inputs, parameters and an input box.
@@ -16,7 +19,9 @@ class System(ABC):
     (one unit for all, or one per state / input), ``time_unit`` and ``state_descriptions``
     (optional long names) only label figures. ``nonnegative``: the states are concentrations
     (a system of signed states sets it False); ``state_bounds``: optional plausible
-    [low, high] per state (None on either side: unbounded).
+    [low, high] per state (None on either side: unbounded). ``integrator``: how the data
+    generators simulate it, one of `INTEGRATORS` (``rk4``: fixed steps, the default; ``bdf`` /
+    ``radau``: scipy's adaptive implicit methods, for stiff systems).
     """
 
     name: str = "system"
@@ -38,6 +43,7 @@ class System(ABC):
         x0: Sequence[float] | None = None,
         max_step: float | None = None,
         state_bounds: Sequence[Sequence[float | None]] | None = None,
+        integrator: str = "rk4",
     ) -> None:
         given = dict(params or {})
         unknown = sorted(set(given) - set(self.default_params))
@@ -71,6 +77,11 @@ class System(ABC):
                 f"system.x0: expected {self.n_states} values, got shape {self.x0.shape}"
             )
         self.state_bounds = _state_bounds(state_bounds, self.n_states)
+        if integrator not in INTEGRATORS:
+            raise ValueError(
+                f"system.integrator: must be one of {list(INTEGRATORS)}, got {integrator!r}"
+            )
+        self.integrator = integrator
 
     @property
     def n_states(self) -> int:
@@ -90,6 +101,18 @@ class System(ABC):
     @abstractmethod
     def rhs(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         """dx/dt for states ``x`` (..., n) under inputs ``u`` (..., m)."""
+
+    def jacobian(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """df/dx (..., n, n) at states ``x`` (..., n) and inputs ``u`` (..., m), by central
+        differences in one batched `rhs` call (subclasses may give it analytically)."""
+        x = np.asarray(x, float)
+        u = np.broadcast_to(np.asarray(u, float), (*x.shape[:-1], self.n_inputs))
+        n = self.n_states
+        h = np.cbrt(np.finfo(float).eps) * np.maximum(1.0, np.abs(x))  # (..., n)
+        step = h[None] * np.eye(n).reshape(n, *([1] * (x.ndim - 1)), n)  # (n, ..., n)
+        f = self.rhs(np.concatenate([x + step, x - step]), np.concatenate([u[None]] * (2 * n)))
+        d = (f[:n] - f[n:]) / (2 * np.moveaxis(h, -1, 0)[..., None])  # (n: column j, ..., n: i)
+        return np.moveaxis(d, 0, -1)
 
     def state_index(self, target: str | int) -> int:
         """Index of a state given by name (``"x3"``) or integer index; errors name the target."""

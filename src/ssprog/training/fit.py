@@ -102,6 +102,7 @@ def fit_deepdmd(
         scheduler=scheduler,
         monitor=MONITOR,
         diverge_patience=int(trainer_cfg.get("diverge_patience") or 1),
+        reuse_lifts=bool(trainer_cfg.get("reuse_lifts")),
     )
     ckpt = ModelCheckpoint(
         dirpath=ckpt_dir, filename="best", monitor=MONITOR, mode="min", save_top_k=1

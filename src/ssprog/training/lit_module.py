@@ -26,18 +26,20 @@ class KoopmanLitModule(L.LightningModule):
         scheduler: Callable | None = None,
         monitor: str = "val_multistep_rel_err",
         diverge_patience: int = 1,
+        reuse_lifts: bool = False,
     ):
         super().__init__()
         self.net, self.optimizer_factory, self.scheduler_factory = net, optimizer, scheduler
         self.x_scaler, self.monitor = x_scaler, monitor
         self.diverge_patience = diverge_patience
+        self.reuse_lifts = reuse_lifts  # `DeepKoopman.loss`: lift each window once
         self._exploded: list[int] = []  # consecutive epochs whose validation rollouts overflowed
         self._val_finite = True
         self._reset_sums()
 
     def training_step(self, batch, batch_idx: int) -> torch.Tensor:
         z, v = batch
-        terms = self.net.loss(z, v)
+        terms = self.net.loss(z, v, reuse_lifts=True) if self.reuse_lifts else self.net.loss(z, v)
         if not torch.isfinite(terms["loss"]):
             raise TrainingDiverged(
                 f"non-finite training loss at epoch {self.current_epoch} (step {self.global_step})"

@@ -11,7 +11,7 @@ initial_trajectories: 10
 max_rounds: 5
 tol: 0.01
 explore: 1
-explore_radius: 1.0  # candidates within this fraction of each input's range of u* (1: the box)
+explore_radius: 0.1  # candidates within this fraction of each input's range of u* (1: the box)
 strategy: program  # program | random | sobol (baselines: same count, random / Sobol inputs)
 n_candidates: 256
 next: null  # measured data: write the next design to this CSV and stop

@@ -39,3 +39,6 @@ x0: [1.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0]
 # plausible [low, high] per state (null: unbounded), e.g. [[0, 10], [0, null], ...]: a
 # predicted steady state outside is flagged in programming.json and the summary
 state_bounds: null
+# how the data generators simulate: rk4 (fixed steps of at most max_step) | bdf | radau
+# (scipy's adaptive implicit methods, for stiff systems; see benchmarks/README.md)
+integrator: rk4

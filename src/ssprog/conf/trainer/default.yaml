@@ -16,3 +16,7 @@ early_stopping_patience: 30
 # an early model's long rollouts can overflow while training is fine (1: fail at the first)
 diverge_patience: 3
 deterministic: true
+# training speed, all opt-in (measured: benchmarks/README.md, "Training options", issue 21)
+windows_per_epoch: null  # n: n windows per epoch, seeded draws without replacement (null: all)
+tensor_batches: false  # true: batches indexed from tensors, the same batches as the DataLoader's
+reuse_lifts: false  # true: the rollout reuses the one-step term's lifts (equal up to round-off)
