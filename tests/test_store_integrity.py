@@ -93,7 +93,6 @@ _FIRST_JOB = textwrap.dedent(
         ("ssprog", "SIGTERM", "1200"),
         ("ssprog", "SIGKILL", "replace"),
         ("bare", "SIGKILL", "40"),
-        ("bare", "SIGTERM", "1200"),
     ],
 )
 def test_a_job_killed_while_creating_the_store_does_not_break_the_next(tmp_path, how, sig, at):

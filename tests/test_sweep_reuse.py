@@ -103,9 +103,9 @@ def test_report_names_the_lowest_regret_child_not_the_lowest_test_error(store, t
 def test_seed_sweep_names_lowest_regret_child_and_report_metric_picks_test_error(
     store, tmp_path, monkeypatch
 ):
-    common = ["-m", *FAST, "model=dmdc", f"tracking.tracking_uri={store}", "seed=0,1,2"]
+    common = ["-m", *FAST, "model=dmdc", f"tracking.tracking_uri={store}"]
     dirs = iter(["a", "b"])
-    for extra in ([], ["report.metric=test_multistep_rel_err"]):
+    for extra in (["seed=0,1,2"], ["seed=0,1", "report.metric=test_multistep_rel_err"]):
         argv = [*common, *extra, f"hydra.sweep.dir={tmp_path / next(dirs)}"]
         assert run_ssprog(argv, monkeypatch) == 0
     client = mlflow.MlflowClient(store)

@@ -15,5 +15,6 @@ program:
     true_grid: 9
     n_refine: 1
     n_random: 3
+    n_initial_states: 2  # the multistability probe, kept short
 tracking:
   log_model: true
