@@ -85,8 +85,8 @@ def test_two_concurrent_searches_share_one_study(tmp_path, store):
             if p.poll() is None:
                 p.kill()
                 p.wait()
-    for p, (_, err) in zip(procs, outs, strict=True):
-        assert p.returncode == 0, err[-3000:]
+    codes = [p.returncode for p in procs]
+    assert codes == [0, 0], "\n\n".join(f"worker {i}: {e[-2500:]}" for i, (_, e) in enumerate(outs))
 
     study = optuna.load_study(study_name="tiny", storage=url)
     assert [t.state for t in study.trials] == [optuna.trial.TrialState.COMPLETE] * 4

@@ -263,4 +263,5 @@ def test_a_toggle_switch_job_records_its_stability(store, tmp_path):
     assert run.data.tags["program_status"] == prog["status"]
     assert prog["true_optimum_grid_unstable"] > 0
     assert np.abs(np.array(prog["true_optimum_steady_state"]) - SADDLE).max() > 0.1
-    assert len(prog["multistability"]["initial_states"]) == 8
+    n_starts = cfg.program.verify.n_initial_states  # the tiny preset's probe
+    assert n_starts >= 1 and len(prog["multistability"]["initial_states"]) == n_starts

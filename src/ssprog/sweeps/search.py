@@ -193,7 +193,9 @@ def _override(key: str, value: Any) -> str:
 
 
 def _storage(url: str) -> RDBStorage:
-    with warnings.catch_warnings():
+    """The study's storage, opened under the workers' lock: two workers creating a fresh
+    sqlite file at once race on its schema (a worker fails in ``CREATE TABLE``)."""
+    with warnings.catch_warnings(), _workers_lock(url):
         warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
         return RDBStorage(
             url,
