@@ -110,8 +110,9 @@ def env_defaults(values: Mapping[str, str]) -> Iterator[None]:
             os.environ.pop(k, None)
 
 
-#: MLflow 3's UI opens an experiment without a kind on its GenAI "first trace" page; this kind
-#: opens it on the runs table
+#: the experiment's kind for MLflow 3's UI (model development, not GenAI); MLflow 3.18 still
+#: opens an experiment on its GenAI page unless the address says ``?workflowType=machine_learning``
+#: (`ssprog.recorder.UI_VIEW`)
 EXPERIMENT_TAGS = {"mlflow.experimentKind": "custom_model_development"}
 
 
