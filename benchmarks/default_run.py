@@ -6,16 +6,34 @@ log), run as a user would, in a fresh temporary directory with its own sqlite st
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 import mlflow
 
+#: the metrics printed for each job
+KEYS = (
+    "time_data_s",
+    "time_fit_s",
+    "time_program_s",
+    "time_verify_s",
+    "test_multistep_rel_err",
+    "regret",
+    "epochs",
+    "Kx_spectral_radius",
+)
 
-def main() -> None:
-    overrides = sys.argv[1:]
+
+def run_once(overrides: list[str], src: Path | None = None) -> tuple[float, dict[str, float]]:
+    """One ``python -m ssprog`` job in a fresh folder (the code under ``src`` when given, first
+    on PYTHONPATH): its wall time and its metrics."""
+    env = dict(os.environ)
+    if src is not None:
+        env["PYTHONPATH"] = os.pathsep.join([str(src), env.get("PYTHONPATH", "")]).rstrip(":")
     with tempfile.TemporaryDirectory() as tmp:
         t0 = time.perf_counter()
         proc = subprocess.run(
@@ -23,6 +41,7 @@ def main() -> None:
             cwd=tmp,
             capture_output=True,
             text=True,
+            env=env,
         )
         wall = time.perf_counter() - t0
         if proc.returncode != 0:
@@ -31,21 +50,19 @@ def main() -> None:
         client = mlflow.MlflowClient(f"sqlite:///{tmp}/mlflow.db")
         exp = client.get_experiment_by_name("ssprog")
         (run,) = client.search_runs([exp.experiment_id])
-        m = run.data.metrics
-        print(f"overrides={overrides}")
-        print(f"wall_seconds={wall:.1f} status={run.info.status}")
-        for key in (
-            "time_data_s",
-            "time_fit_s",
-            "time_program_s",
-            "time_verify_s",
-            "test_multistep_rel_err",
-            "regret",
-            "epochs",
-            "Kx_spectral_radius",
-        ):
-            if key in m:
-                print(f"{key}={m[key]:.4g}")
+        if run.info.status != "FINISHED":
+            raise SystemExit(f"ssprog run ended {run.info.status}")
+        return wall, dict(run.data.metrics)
+
+
+def main() -> None:
+    overrides = sys.argv[1:]
+    wall, m = run_once(overrides)
+    print(f"overrides={overrides}")
+    print(f"wall_seconds={wall:.1f}")
+    for key in KEYS:
+        if key in m:
+            print(f"{key}={m[key]:.4g}")
 
 
 if __name__ == "__main__":

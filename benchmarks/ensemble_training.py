@@ -18,15 +18,35 @@ Each variant runs ``--repeats`` times in alternating order (sequential, vmap, gr
 grouped-same, sequential, ...). Checks printed: every variant's member losses on the first
 batch (same initial weights) against the sequential ones, and after training the largest
 relative gap of the final epoch losses and of the weights against the sequential fits.
+
+``--job`` times the job's own fit stage instead (no MLflow), in one process:
+
+    python benchmarks/ensemble_training.py --job [--members 5] [--epochs 10] [--rounds 2]
+        [--bootstrap] [OVERRIDE ...]
+
+* one: the single-model job's fit (`ssprog.stages.fit.fit_model`, Lightning, the trainer
+  options of the config);
+* sequential: ``model.ensemble_training=sequential``, K such fits (member k seeded seed + k);
+* batched: ``model.ensemble_training=batched`` (`ssprog.stages.ensemble.fit_batched`).
+
+Rounds alternate the order (one, sequential, batched, then batched, sequential, one, ...) so
+that drift of a shared machine cancels; early stopping is off (every variant runs
+``--epochs``). Printed: seconds per variant and round, batched / one and sequential / one,
+and every member's best validation error per variant (batched and sequential members see
+the same batches; they differ by float32 round-off and the reused lifts).
 """
 
 from __future__ import annotations
 
 import argparse
 import copy
+import shutil
+import tempfile
 import time
 from collections.abc import Callable
+from pathlib import Path
 
+import lightning as L
 import numpy as np
 import torch
 from hydra import compose, initialize_config_dir
@@ -39,8 +59,12 @@ from ssprog.conf import CONF_DIR
 from ssprog.config.validate import estimator_node, validate
 from ssprog.data.datamodule import windows
 from ssprog.data.trajectories import Standardizer, split_trajectories
+from ssprog.models.contract import TrainingSetup
 from ssprog.models.deepdmd import DeepKoopman
 from ssprog.models.ensemble import GroupedDeepKoopman, ensemble_epoch
+from ssprog.stages.data import prepare_data
+from ssprog.stages.ensemble import bootstrap, fit_batched
+from ssprog.stages.fit import fit_model
 
 Orders = list[list[Tensor]]  # index batches per epoch
 
@@ -186,15 +210,115 @@ def weight_gap(a: list[DeepKoopman], b: list[DeepKoopman]) -> float:
     return max(gaps)
 
 
+def job_setup(seed: int, epochs: int, overrides: list[str]) -> tuple:
+    """The job's validated config (early stopping off, ``epochs`` epochs) and prepared data."""
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        cfg = compose(
+            "config",
+            overrides=[
+                f"seed={seed}",
+                f"trainer.max_epochs={epochs}",
+                "trainer.early_stopping_patience=null",
+                "trainer.enable_progress_bar=false",
+                *overrides,
+            ],
+        )
+    v = validate(cfg.copy())
+    data = prepare_data(v.data_source, v.system, cfg.dataset.n_val, cfg.dataset.n_test, seed)
+    return cfg, data
+
+
+def job_members(cfg: DictConfig, k: int) -> list:
+    """K members as the job builds them: member j after seeding with seed + j."""
+    out = []
+    for j in range(k):
+        L.seed_everything(cfg.seed + j, workers=True, verbose=False)
+        out.append(validate(cfg.copy()).estimator)
+    return out
+
+
+def time_job_fit(kind: str, cfg: DictConfig, data, k: int, use_bootstrap: bool) -> dict:
+    """Seconds of one fit stage (``one``, ``sequential`` or ``batched``) and the members'
+    best validation errors."""
+    v = validate(cfg.copy())
+    n = 1 if kind == "one" else k
+    members = job_members(cfg, n)
+    datas = [bootstrap(data, cfg.seed + j) if use_bootstrap else data for j in range(n)]
+    tmp = Path(tempfile.mkdtemp(prefix="ens-bench-"))
+
+    def setup(j: int) -> TrainingSetup:
+        return TrainingSetup(
+            v.optimizer,
+            v.scheduler,
+            cfg.trainer,
+            cfg.dataset.batch_size,
+            cfg.seed + j,
+            tmp / f"member{j}",
+        )
+
+    t0 = time.perf_counter()
+    if kind == "batched":
+        fits = fit_batched(
+            members,
+            datas,
+            v.system,
+            setup(0),
+            [cfg.seed + j for j in range(n)],
+            [tmp / f"member{j}" for j in range(n)],
+        )
+    else:
+        pairs = enumerate(zip(members, datas, strict=True))
+        fits = [fit_model(m, d, v.system, setup(j)) for j, (m, d) in pairs]
+    seconds = time.perf_counter() - t0
+    shutil.rmtree(tmp, ignore_errors=True)
+    return {"seconds": seconds, "val": [f.info["best_val_multistep_rel_err"] for f in fits]}
+
+
+def main_job(args: argparse.Namespace) -> None:
+    """``--job``: the fit stage of the job, one member / K sequential / K batched."""
+    cfg, data = job_setup(args.seed, args.epochs, args.overrides)
+    print(
+        f"job fit stage: K={args.members}, {args.epochs} epochs, bootstrap {args.bootstrap}, "
+        f"overrides {args.overrides}, torch threads {torch.get_num_threads()}, "
+        f"torch {torch.__version__}"
+    )
+    kinds = ["one", "sequential", "batched"]
+    runs: dict[str, list[dict]] = {k: [] for k in kinds}
+    for r in range(args.rounds):
+        for kind in kinds if r % 2 == 0 else kinds[::-1]:
+            out = time_job_fit(kind, cfg, data, args.members, args.bootstrap)
+            runs[kind].append(out)
+            print(f"round {r + 1} {kind:10s}: {out['seconds']:.1f} s")
+    for r in range(args.rounds):
+        one = runs["one"][r]["seconds"]
+        print(
+            f"round {r + 1}: batched / one = {runs['batched'][r]['seconds'] / one:.2f}, "
+            f"sequential / one = {runs['sequential'][r]['seconds'] / one:.2f}, "
+            f"batched / sequential = "
+            f"{runs['batched'][r]['seconds'] / runs['sequential'][r]['seconds']:.2f}"
+        )
+    for kind in kinds:
+        print(f"best val error {kind:10s}: {np.round(runs[kind][-1]['val'], 5).tolist()}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--members", type=int, default=5)
-    ap.add_argument("--epochs", type=int, default=5)
+    ap.add_argument("--epochs", type=int, default=None, help="default 5 (loops), 10 (--job)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--job", action="store_true", help="time the job's fit stage")
+    ap.add_argument("--rounds", type=int, default=2, help="--job: rounds in alternating order")
+    ap.add_argument("--bootstrap", action="store_true", help="--job: model.bootstrap=true")
+    ap.add_argument("overrides", nargs="*", help="--job: config overrides")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
+    if args.job:
+        args.epochs = args.epochs or 10
+        main_job(args)
+        return
+    args.epochs = args.epochs or 5
     cfg, z, v, fit_data = default_setup(args.seed)
     members = make_members(cfg, args.members, args.seed, fit_data)
     optimizer = instantiate(cfg.optimizer)

@@ -43,6 +43,11 @@ DELIBERATE: dict[tuple[str, str], str] = {
         )
         for name in ("input_low", "input_high", "dt", "x0", "max_step")
     },
+    ("ssprog.systems.base.System", "steady_state"): (
+        "a system built in code keeps the plain simulation (the schema's default too); the "
+        "IFFL and promoter YAMLs choose root solving, which finds the same true optimum ~10x "
+        "sooner (benchmarks/README.md)"
+    ),
     ("torch.optim.adam.Adam", "lr"): (
         "torch's default (1e-3) is torch's; the project's step, tuned on the IFFL, is 1e-2"
     ),
@@ -84,8 +89,9 @@ PRESETS: dict[str, str] = {
 # group schema without a _target_ -> (its keys that no constructor takes, why)
 CONFIG_ONLY: dict[type, tuple[set[str], str]] = {
     schema.DatasetConfig: (
-        {"n_val", "n_test", "batch_size"},
-        "the trajectory-wise split and the batch size, read by the pipeline beside `generator`",
+        {"n_val", "n_test", "batch_size", "noise", "noise_kind"},
+        "the trajectory-wise split, the batch size and the measurement noise, read by the "
+        "pipeline beside `generator`",
     ),
     schema.SearchConfig: (
         {

@@ -34,15 +34,22 @@ def _runs(store):
 
 @pytest.mark.slow
 def test_an_ensemble_job_programs_over_its_members(store, tmp_path):
-    run_job(
+    run_job(  # sequential: member 0 is then the single run's fit, bit for bit
         compose_config(
-            [*TINY, "model.ensemble=3", "tracking.run_name=ens", f"tracking.tracking_uri={store}"]
+            [
+                *TINY,
+                "model.ensemble=3",
+                "model.ensemble_training=sequential",
+                "tracking.run_name=ens",
+                f"tracking.tracking_uri={store}",
+            ]
         )
     )
     run_job(compose_config([*TINY, "tracking.run_name=one", f"tracking.tracking_uri={store}"]))
     client, runs = _runs(store)
     ens, one = runs["ens"], runs["one"]
     assert ens.info.status == one.info.status == "FINISHED"
+    assert ens.data.tags["ensemble_training"] == "sequential (model.ensemble_training=sequential)"
     m = ens.data.metrics
     # member 0 is the job's own model: the same as the single-model run of the same seed
     assert m["member0_test_multistep_rel_err"] == one.data.metrics["test_multistep_rel_err"]

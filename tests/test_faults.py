@@ -254,8 +254,11 @@ def test_true_system_failing_at_u_star_is_reported_not_as_regret(store, monkeypa
         return real(bad, u, x0, tol=tol, max_time=max_time)
 
     monkeypatch.setattr(verify_stage, "steady_state_or_raise", at_u_star)
+    # the fault is a too short max_time: only the plain simulation is bounded by it (a root
+    # solve finds the steady state the short trajectory heads to)
+    simulate = "system.steady_state=simulate"
     with pytest.raises(NoSteadyState, match=reason):
-        run_job(compose_config([*DMDC, f"tracking.tracking_uri={store}"]))
+        run_job(compose_config([*DMDC, f"tracking.tracking_uri={store}", simulate]))
     assert len(calls) == 2
     run = only_run(store)
     assert run.info.status == "FAILED" and reason in run.data.tags["error"]
@@ -272,7 +275,14 @@ def test_true_system_without_steady_state_fails_before_training(store):
     """The premise check: a system that does not settle within max_time fails at stage 0."""
     with pytest.raises(NoSteadyState, match="within 0.4 time units"):
         run_job(
-            compose_config([*DMDC, f"tracking.tracking_uri={store}", "program.verify.max_time=0.4"])
+            compose_config(
+                [
+                    *DMDC,
+                    f"tracking.tracking_uri={store}",
+                    "program.verify.max_time=0.4",
+                    "system.steady_state=simulate",  # the root solve is not bounded by max_time
+                ]
+            )
         )
     run = only_run(store)
     assert run.info.status == "FAILED" and "no steady state reached" in run.data.tags["error"]

@@ -131,6 +131,18 @@ def _plotting_figures() -> dict[str, Figure]:
             "steady-state x3 (a.u.)",
             title=long_title,
         ),  # fmt: skip
+        "sweep_input": plotting.sweep_input_figure(
+            np.linspace(0, 10, 20),
+            np.linspace(1, 2.7, 20),
+            np.linspace(1.1, 2.6, 20),
+            np.linspace(1, 2.76, 20),
+            np.linspace(0, 2.2, 20)[:, None],
+            np.linspace(0, 2.4, 20)[:, None],
+            swept_label="u1 (a.u.)",
+            value_label="steady-state x3 (a.u.)",
+            input_labels=["u0"],
+            title=long_title,
+        ),
     }
 
 
@@ -186,7 +198,11 @@ def _stage_results(system, robust: bool) -> tuple:
         robust=SimpleNamespace(member_u_star=np.tile(hi, (3, 1))) if robust else None,
     )
     optimum = SimpleNamespace(
-        grid_u=grid, grid_ok=np.ones(len(grid), bool), grid_x=_SSMap(n).numpy(grid) / 50, u=hi
+        grid_u=grid,
+        grid_ok=np.ones(len(grid), bool),
+        grid_x=_SSMap(n).numpy(grid) / 50,
+        u=hi,
+        design="grid",
     )
     verified = SimpleNamespace(u_random=RNG.uniform(lo, hi, (3, m)), optimum=optimum)
     return data, ev, model, programmed, verified, SimpleNamespace(max_time=5.0)
@@ -214,6 +230,13 @@ def _run_figures() -> dict[str, Figure]:
             system, objective, programmed, verified, vs, data.train.U.mean(1)
         )
         figs |= {f"{system.name}-{type(objective).__name__}-{n}": f for n, f in drawn.items()}
+        if k == 0:  # program.sweep_input's table: u1 swept, u0 programmed
+            v = np.linspace(0, 10, 20)
+            table = pd.DataFrame(
+                {"u1": v, "true_objective": v / 4, "predicted_objective": v / 3.8}
+                | {"true_best": v / 3.9, "u_star_u0": v / 5, "true_best_u_u0": v / 4.5}
+            )
+            figs |= figures.sweep_input_figures(system, objective, table, 1)
     return figs
 
 
@@ -236,8 +259,8 @@ def test_every_figure_function_is_covered():
 
     drawn = {"prediction_figure", "target_response_figure", "landscape_figure"}
     drawn |= {"eigenvalue_figure", "training_curves_figure", "error_by_input_figure"}
-    drawn |= {"ensemble_landscape_figure", "metrics_vs_param_figure"}
-    drawn |= {"evaluation_figures", "program_figures", "objective_labels"}
+    drawn |= {"ensemble_landscape_figure", "metrics_vs_param_figure", "sweep_input_figure"}
+    drawn |= {"evaluation_figures", "program_figures", "objective_labels", "sweep_input_figures"}
     for module in (plotting, figures, sweep_figures):
         public = {
             n

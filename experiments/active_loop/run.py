@@ -24,6 +24,9 @@ HERE = Path(__file__).parent
 STRATEGIES = ("program", "random", "sobol")
 COMMON = [
     "model.ensemble=3",
+    # the measured loops trained their members one after another (before batched training
+    # became the default on 16 December 2026); batched members draw other numbers
+    "model.ensemble_training=sequential",
     "program.robust=lcb",
     "loop.initial_trajectories=10",
     "loop.max_rounds=5",

@@ -23,6 +23,7 @@ from ssprog.models.serialize import load_model
 from ssprog.optimum_cache import verify_job
 from ssprog.pipeline import run_job
 from ssprog.programming.objectives import Objective
+from ssprog.programming.spec import ProgramSpec
 from ssprog.stages.program import Programmed, ProgramSettings, program_model
 from ssprog.stages.verify import Verified, VerifySettings
 from ssprog.systems.base import System
@@ -114,17 +115,18 @@ def program_and_verify(
     model: KoopmanModel,
     train_U: np.ndarray | None = None,
     n_random: int | None = None,
+    spec: ProgramSpec | None = None,
 ) -> tuple[Programmed, Verified]:
     """The job's program and verification stages for ``model``, as the pipeline runs them (on
-    the conservation class where there is one; the true optimum once per process).
-    ``n_random`` overrides ``program.verify.n_random``."""
-    programmed = program_model(
-        model, system, objective, ProgramSettings.from_mapping(cfg.program), train_U
-    )
+    the conservation class where there is one; the true optimum once per process; ``spec``:
+    the program's constraints, input cost and fixed inputs). ``n_random`` overrides
+    ``program.verify.n_random``."""
+    settings_p = ProgramSettings.from_mapping(cfg.program, cfg.seed)
+    programmed = program_model(model, system, objective, settings_p, train_U, spec=spec)
     settings = VerifySettings.from_mapping(cfg.program.verify)
     if n_random is not None:
         settings = dataclasses.replace(settings, n_random=n_random)
-    verified = verify_job(cfg, system, objective, programmed, settings)
+    verified = verify_job(cfg, system, objective, programmed, settings, spec)
     return programmed, verified
 
 
@@ -134,7 +136,9 @@ def program_target(cfg: DictConfig, model: KoopmanModel, target: str) -> dict[st
     cfg = cfg.copy()
     cfg.program.target = target
     v = validate(cfg)
-    programmed, verified = program_and_verify(cfg, v.system, v.objective, model, n_random=0)
+    programmed, verified = program_and_verify(
+        cfg, v.system, v.objective, model, n_random=0, spec=v.spec
+    )
     return {
         "u_star": programmed.u_star.tolist(),
         "at_vertex": programmed.result.at_vertex,

@@ -143,3 +143,97 @@ def attracting_equilibria(
         after = np.linalg.norm(later - xs[idx], axis=1)
         good[idx] = after <= before + 1e-12 * (1 + np.abs(xs[idx]).max(axis=1))
     return ClassEquilibria(x=xs, accepted=good, max_real_eig=eig, residual=res)
+
+
+@dataclass
+class Roots:
+    """Batched Newton roots of f(., u) on a conservation class."""
+
+    x: np.ndarray  # (B, n) last iterates
+    converged: np.ndarray  # bool (B,): max |f| / (1 + max |x|) below tol
+    residual: np.ndarray  # (B,) that scaled rate at the last iterate
+
+
+def newton_roots(
+    system: System,
+    u: np.ndarray,
+    x_start: np.ndarray,
+    totals: np.ndarray | None = None,
+    tol: float = 1e-9,
+    max_iter: int = 50,
+) -> Roots:
+    """Roots of f(x, u) = 0 for a batch of inputs ``u`` (B, m) from ``x_start`` (B, n), by
+    damped Newton steps in the coordinates of the conservation class (x = x_c + N y, with
+    C x = ``totals``; the class Jacobian N^T J N is square there), all inputs at once.
+
+    Steps are halved until |f|_2 falls, and kept inside the non-negative orthant for
+    `System.nonnegative` systems (fraction to the boundary); the caller checks the roots are
+    physical, attracting and approached (`attracting_equilibria` does that for one at a time).
+    """
+    u = np.atleast_2d(np.asarray(u, float))
+    x = np.array(x_start, float, copy=True)
+    C = system.conservation_laws()
+    N = class_basis(C, system.n_states)
+    if C is not None and totals is not None:  # start exactly on the class
+        x = x + (np.asarray(totals, float) - x @ C.T) @ np.linalg.pinv(C).T
+
+    def rates(x: np.ndarray, uu: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The scaled max rate (the convergence test) and |f|_2 (the merit Newton lowers)."""
+        with np.errstate(over="ignore", invalid="ignore"):
+            f = system.rhs(x, uu)
+            r = np.abs(f).max(axis=-1) / (1 + np.abs(x).max(axis=-1))
+            m = np.linalg.norm(f, axis=-1)
+        bad = ~(np.isfinite(r) & np.isfinite(m))
+        return np.where(bad, np.inf, r), np.where(bad, np.inf, m)
+
+    rate, merit = rates(x, u)
+    active = np.isfinite(rate) & (rate >= tol)
+    for _ in range(max_iter):
+        idx = np.flatnonzero(active)
+        if not idx.size:
+            break
+        xa, ua = x[idx], u[idx]
+        with np.errstate(over="ignore", invalid="ignore"):
+            f = system.rhs(xa, ua) @ N  # (b, k)
+            A = N.T @ np.asarray(system.jacobian(xa, ua)) @ N  # (b, k, k)
+        ok = np.all(np.isfinite(A), axis=(1, 2)) & np.all(np.isfinite(f), axis=1)
+        step = np.zeros_like(xa)
+        if ok.any():
+            dy = -np.einsum("bij,bj->bi", np.linalg.pinv(A[ok]), f[ok])
+            step[ok] = dy @ N.T
+        alpha = np.ones(len(idx))
+        if system.nonnegative:  # fraction to the boundary: positive states stay positive
+            floor = 1e-12 * (1 + np.abs(xa).max(axis=1, keepdims=True))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                room = np.where((step < 0) & (xa > floor), 0.995 * xa / -step, np.inf)
+            alpha = np.minimum(1.0, room.min(axis=1))
+        new_rate, new_merit = np.full(len(idx), np.inf), np.full(len(idx), np.inf)
+        trial = xa.copy()
+        pending = ok.copy()
+        for _halving in range(30):
+            if not pending.any():
+                break
+            p = np.flatnonzero(pending)
+            trial[p] = xa[p] + alpha[p, None] * step[p]
+            new_rate[p], new_merit[p] = rates(trial[p], ua[p])
+            better = new_merit[p] < merit[idx[p]]
+            pending[p[better]] = False
+            alpha[p[~better]] /= 2
+        moved = ok & ~pending
+        x[idx[moved]] = trial[moved]
+        rate[idx[moved]], merit[idx[moved]] = new_rate[moved], new_merit[moved]
+        active[idx[~moved]] = False  # no step lowers the rate: stop there
+        active &= rate >= tol
+    return Roots(x=x, converged=rate < tol, residual=rate)
+
+
+def steady_state_sensitivity(system: System, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """dx/du (n, m) of the steady state x (n,) of f(x, u) = 0 under u (m,), by the implicit-
+    function theorem on the conservation class: dx/du = -N (N^T J_x N)^-1 N^T J_u (J_x from
+    `System.jacobian`, J_u from `System.input_jacobian`; the totals C x are fixed by x0, and
+    C J_x = C J_u = 0, so nothing is lost by the projection)."""
+    x, u = np.asarray(x, float), np.asarray(u, float)
+    N = class_basis(system.conservation_laws(), system.n_states)
+    Jx = np.asarray(system.jacobian(x, u))
+    Ju = np.asarray(system.input_jacobian(x, u))
+    return -N @ np.linalg.solve(N.T @ Jx @ N, N.T @ Ju)

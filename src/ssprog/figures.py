@@ -3,17 +3,21 @@
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 from matplotlib.figure import Figure
 
 from ssprog import plotting
 from ssprog.models.koopman import KoopmanModel
 from ssprog.programming.objectives import Objective, Ratio, TargetPoint, TargetState
+from ssprog.programming.sampling import grid_points
+from ssprog.programming.spec import ProgramSpec
 from ssprog.simulate import rk4
 from ssprog.stages.data import PreparedData
 from ssprog.stages.evaluate import Evaluation
 from ssprog.stages.program import Programmed
 from ssprog.stages.verify import Verified, VerifySettings
 from ssprog.systems.base import System
+from ssprog.verification import true_steady_state
 
 FILES = {"median": "prediction_vs_truth.png", "worst": "prediction_worst.png"}
 
@@ -140,12 +144,18 @@ def program_figures(
     }
     if system.n_inputs >= 2:
         opt = verified.optimum
-        grid = opt.grid_u
+        grid, grid_x, grid_ok = opt.grid_u, opt.grid_x, opt.grid_ok
         where = f"over ({system.input_names[0]}, {system.input_names[1]})"
-        if system.n_inputs > 2:  # slice through u* over the first two inputs
-            where += ", the other inputs at u*"
-            grid = np.column_stack([grid[:, :2], np.tile(u_star[2:], (len(grid), 1))])
-        true_j = np.where(opt.grid_ok, objective.value(opt.grid_x), np.nan)
+        if system.n_inputs > 2 or opt.design == "sobol":
+            # a true_grid^2 slice through u* over the first two inputs, simulated here (the
+            # true optimum's points are no 2-D grid)
+            if system.n_inputs > 2:
+                where += ", the other inputs at u*"
+            plane = grid_points(system.input_bounds[:2], settings.true_grid)
+            grid = np.column_stack([plane, np.tile(u_star[2:], (len(plane), 1))])
+            res = true_steady_state(system, grid, x0, settings.tol, settings.max_time)
+            grid_x, grid_ok = res.x, res.stable
+        true_j = np.where(grid_ok, objective.value(grid_x), np.nan)
         pred_j = objective.value(programmed.ss_map.numpy(grid))
         if programmed.robust is not None:  # the members' mean and spread, with their u*
             J = np.asarray(objective.value(programmed.ss_map.ensemble.numpy(grid)), float)
@@ -175,3 +185,40 @@ def program_figures(
             sqrt_scale=isinstance(objective, TargetPoint),
         )
     return figs
+
+
+def sweep_input_figures(
+    system: System,
+    objective: Objective,
+    table: pd.DataFrame,
+    index: int,
+    spec: ProgramSpec | None = None,
+) -> dict[str, Figure]:
+    """``sweep_input.png`` from the sweep table (`ssprog.stages.sweep_input`): the programmed
+    steady-state input-output function, the model's against the true best."""
+    names, lab = system.input_names, objective_labels(objective, system)
+    free = [
+        j for j in range(system.n_inputs) if j != index and (spec is None or j not in spec.fixed)
+    ]
+    cost = (
+        ""
+        if spec is None or spec.input_cost is None
+        else " (u* and the best net of the input cost)"
+    )
+    held = (
+        "" if spec is None or not spec.fixed else f", held: {spec.describe(names)['fixed_inputs']}"
+    )
+    fig = plotting.sweep_input_figure(
+        table[names[index]].to_numpy(float),
+        table["true_objective"].to_numpy(float),
+        table["predicted_objective"].to_numpy(float),
+        table["true_best"].to_numpy(float),
+        table[[f"u_star_{names[j]}" for j in free]].to_numpy(float),
+        table[[f"true_best_u_{names[j]}" for j in free]].to_numpy(float),
+        swept_label=system.input_label(index),
+        value_label=lab["steady"],
+        input_labels=[system.input_label(j) for j in free],
+        title=f"programmed steady-state input-output function: {lab['goal']} over the other "
+        f"inputs at each {names[index]}{held}{cost}",
+    )
+    return {"sweep_input.png": fig}

@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any
 
 import lightning as L
 import numpy as np
+import pandas as pd
 from omegaconf import DictConfig, OmegaConf
 
 from ssprog import figures, resume
@@ -21,6 +22,7 @@ from ssprog.config.values import check_values
 from ssprog.models.contract import Estimator, TrainingSetup
 from ssprog.models.koopman import KoopmanModel
 from ssprog.optimum_cache import verify_job
+from ssprog.programming.spec import ProgramSpec
 from ssprog.recorder import RunRecorder
 from ssprog.stages.data import PreparedData, prepare_data
 from ssprog.stages.ensemble import (
@@ -28,13 +30,16 @@ from ssprog.stages.ensemble import (
     bootstrap,
     calibration,
     evaluate_ensemble,
+    fit_batched,
     member_regrets,
     program_ensemble,
     u_star_trust,
+    why_not_batched,
 )
 from ssprog.stages.evaluate import Evaluation, evaluate_model
 from ssprog.stages.fit import Fitted, fit_model
 from ssprog.stages.program import Programmed, ProgramSettings, program_model
+from ssprog.stages.sweep_input import sweep_input
 from ssprog.stages.verify import Verified, VerifySettings, check_premise
 from ssprog.systems.base import System
 from ssprog.tracking import (
@@ -120,7 +125,9 @@ def _run_stages(
     rec.programming(objective, system.x0)  # "started", until it ends
     data = prepared
     if data is None:
-        data = prepare_data(v.data_source, system, cfg.dataset.n_val, cfg.dataset.n_test, cfg.seed)
+        d = cfg.dataset
+        noise = (d.get("noise", 0.0), d.get("noise_kind", "relative"))
+        data = prepare_data(v.data_source, system, d.n_val, d.n_test, cfg.seed, *noise)
     rec.split(data)
     times["time_data_s"] = time.perf_counter() - t0
     t1 = time.perf_counter()
@@ -149,8 +156,41 @@ def _run_stages(
     rec.figures(
         figures.program_figures(system, objective, programmed, verified, vs, data.train.U.mean(1))
     )
-    rec.summary(ev.test_error, programmed, verified, trust)
+    sweep = None
+    if v.sweep is not None:
+        t4 = time.perf_counter()
+        sweep = _sweep(cfg, v, [f.model for f in members], data, vs)
+        fig = figures.sweep_input_figures(system, objective, sweep, v.sweep[0], v.spec)
+        rec.sweep_input(sweep, fig, time.perf_counter() - t4)
+    rec.summary(ev.test_error, programmed, verified, trust, sweep)
     return ev.test_error
+
+
+def _sweep(
+    cfg: DictConfig,
+    v: Validated,
+    models: list[KoopmanModel],
+    data: PreparedData,
+    settings: VerifySettings,
+) -> pd.DataFrame:
+    """``program.sweep_input``: the job's program (the robust one for an ensemble) at each
+    value of the swept input, against the true best there (`ssprog.stages.sweep_input`)."""
+    ps, p = ProgramSettings.from_mapping(cfg.program, cfg.seed), cfg.program
+    index, values = v.sweep
+    log.info(
+        "sweep: %s over %d values, the other inputs programmed at each",
+        v.system.input_names[index],
+        len(values),
+    )
+
+    def program_at(spec: ProgramSpec) -> Programmed:
+        if len(models) == 1:
+            return program_model(models[0], v.system, v.objective, ps, spec=spec)
+        return program_ensemble(
+            models, v.system, v.objective, ps, p.robust, p.kappa, data.train.U, spec=spec
+        )
+
+    return sweep_input(v.system, v.objective, v.spec, index, values, program_at, settings)
 
 
 def _premise(v: Validated, settings: VerifySettings, rec: RunRecorder) -> None:
@@ -193,11 +233,17 @@ def _program(
 ) -> Programmed:
     """The program stage (robust over the members of an ensemble); a refused model is
     recorded as such."""
-    settings, p = ProgramSettings.from_mapping(cfg.program), cfg.program
+    settings, p = ProgramSettings.from_mapping(cfg.program, cfg.seed), cfg.program
     try:
         if len(models) == 1:
             programmed = program_model(
-                models[0], v.system, v.objective, settings, data.train.U, on_metrics=rec.metrics
+                models[0],
+                v.system,
+                v.objective,
+                settings,
+                data.train.U,
+                on_metrics=rec.metrics,
+                spec=v.spec,
             )
         else:
             programmed = program_ensemble(
@@ -209,6 +255,7 @@ def _program(
                 p.kappa,
                 data.train.U,
                 on_metrics=rec.metrics,
+                spec=v.spec,
             )
     except Exception as err:
         rec.programming(
@@ -232,7 +279,7 @@ def _verify(
     settle at u* is recorded as such, never as a regret."""
     system, objective = v.system, v.objective
     try:
-        return verify_job(cfg, system, objective, programmed, settings)
+        return verify_job(cfg, system, objective, programmed, settings, v.spec)
     except NoSteadyState as err:
         rec.programming(
             objective,
@@ -277,12 +324,63 @@ def _fit_members(
     resume_from: Path | None,
 ) -> list[Fitted]:
     """The job's own model, and for an ensemble the other members (seeds seed + k; with
-    ``model.bootstrap`` every member on its own resample of the training trajectories)."""
+    ``model.bootstrap`` every member on its own resample of the training trajectories):
+    trained as one grouped model where `why_not_batched` finds no reason against it and
+    ``model.ensemble_training=batched``, else one after another (tag ``ensemble_training``)."""
     part = (lambda k: bootstrap(data, cfg.seed + k)) if v.bootstrap else (lambda k: data)
+    if v.members > 1:
+        why = why_not_batched(v.estimator)
+        if cfg.model.get("ensemble_training", "batched") != "batched":
+            why = "model.ensemble_training=sequential"
+        elif callbacks and why is None:
+            why = "Lightning callbacks (a search's pruning) need one Trainer per member"
+        rec.tags({"ensemble_training": "batched" if why is None else f"sequential ({why})"})
+        if why is None:
+            return _fit_batched(cfg, v, [part(k) for k in range(v.members)], rec)
     members = [_fit(cfg, v, v.estimator, part(0), rec, callbacks, resume_from, 0)]
     for k in range(1, v.members):
         L.seed_everything(cfg.seed + k, workers=True, verbose=False)  # its initial weights
         members.append(_fit(cfg, v, v.new_estimator(), part(k), rec, (), None, k))
+    return members
+
+
+def _fit_batched(
+    cfg: DictConfig, v: Validated, datas: list[PreparedData], rec: RunRecorder
+) -> list[Fitted]:
+    """An ensemble's members trained as one grouped model (`ssprog.stages.ensemble.fit_batched`):
+    member k built after seeding with seed + k and drawing its batches from seed + k, as in the
+    sequential fits; member 0's curves go to the run as the single fit's do, the others' as
+    ``member<k>_*``; every member's checkpoints are logged."""
+    estimators = [v.estimator]
+    for k in range(1, v.members):
+        L.seed_everything(cfg.seed + k, workers=True, verbose=False)  # its initial weights
+        estimators.append(v.new_estimator())
+    setup = TrainingSetup(
+        optimizer=v.optimizer,
+        scheduler=v.scheduler,
+        trainer=cfg.trainer,
+        batch_size=cfg.dataset.batch_size,
+        seed=cfg.seed,
+        ckpt_dir=rec.checkpoint_dir,
+    )
+    logger = lightning_logger(cfg.tracking.experiment_name, rec.uri, rec.run_id)
+    dirs = [rec.checkpoint_dir] + [rec.checkpoint_dir / f"member{k}" for k in range(1, v.members)]
+    hooks = [rec.metrics] + [rec.member_metrics(k) for k in range(1, v.members)]
+    try:
+        members = fit_batched(
+            estimators,
+            datas,
+            v.system,
+            setup,
+            [cfg.seed + k for k in range(v.members)],
+            dirs,
+            hooks,
+            on_epoch=logger.log_metrics,
+        )
+    finally:  # also when interrupted or diverged: the members' last checkpoints are kept
+        for k in range(v.members):
+            rec.checkpoints(k)
+    rec.training_curves()
     return members
 
 

@@ -425,3 +425,37 @@ def ensemble_landscape_figure(
     _suptitle(fig, title or f"ensemble: predicted {label}")
     _shared_legend(fig, axes[0], ncol=3)
     return fig
+
+
+def sweep_input_figure(
+    swept: np.ndarray,
+    true_at_u_star: np.ndarray,
+    predicted: np.ndarray,
+    true_best: np.ndarray,
+    u_star: np.ndarray,
+    u_best: np.ndarray,
+    *,
+    swept_label: str,
+    value_label: str,
+    input_labels: Sequence[str],
+    title: str,
+) -> Figure:
+    """The programmed steady-state input-output function: left, the objective against the swept
+    input (true at the model's u*, as the model predicts it, and the true best); right, the
+    programmed inputs ``u_star`` (n, k) against it, with the true best's ``u_best`` (n, k)."""
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(10.0, 4.4), layout="constrained")
+    ax.plot(swept, true_best, "-", color="0.25", lw=2.2, label="true best at this value")
+    ax.plot(swept, true_at_u_star, "o", color="C0", ms=5, label="true, at the model's u*")
+    ax.plot(swept, predicted, "--", color="C1", lw=1.4, label="model's prediction at u*")
+    ax.set(xlabel=swept_label, ylabel=value_label)
+    _set_title(ax, "objective against the swept input")
+    for k, name in enumerate(input_labels):
+        bx.plot(swept, u_best[:, k], "-", color=f"C{k + 2}", lw=2.2, alpha=0.6)
+        bx.plot(swept, u_star[:, k], "o", color=f"C{k + 2}", ms=5, label=f"{name}: u* (model)")
+    bx.plot([], [], "-", color="0.5", lw=2.2, alpha=0.6, label="line: true best's input")
+    bx.set(xlabel=swept_label, ylabel="programmed input")
+    _set_title(bx, "the programmed inputs")
+    for a in (ax, bx):
+        a.legend(fontsize=8, frameon=False)
+    _suptitle(fig, title)
+    return fig

@@ -12,6 +12,7 @@ from typing import Any
 import matplotlib.pyplot as plt
 import mlflow
 import numpy as np
+import pandas as pd
 from matplotlib.figure import Figure
 from omegaconf import DictConfig, OmegaConf
 
@@ -79,6 +80,8 @@ def programming_report(
             x0=np.asarray(x0).tolist(),
             **v.stability_report(),
         )
+        if v.spec is not None:  # constraints / input cost on the true system at u*
+            out["spec"] = v.spec
     if reason is not None:
         out["reason"] = reason
     return out
@@ -90,6 +93,7 @@ class RunRecorder:
     def __init__(self, uri: str, run_id: str, out: Path) -> None:
         self.uri, self.run_id, self.out = uri, run_id, out
         self._report: dict[str, Any] | None = None  # programming_report's arguments
+        self._noise: str | None = None  # the training data's measurement noise (summary)
 
     @classmethod
     @contextlib.contextmanager
@@ -151,8 +155,18 @@ class RunRecorder:
             mlflow.log_artifact(str(path), artifact_path="figures")
 
     def split(self, data: PreparedData) -> None:
-        """The trajectory indices of train / val / test (``split.json``)."""
+        """The trajectory indices of train / val / test (``split.json``); with measurement
+        noise, its standard deviation per state (``dataset_noise_std_<state>``)."""
         mlflow.log_dict(data.split_lists(), "split.json")
+        self._noise = data.noise_note()
+        if data.noise_std is not None:
+            stds = zip(data.train.state_names, data.noise_std, strict=True)
+            mlflow.log_metrics({f"dataset_noise_std_{n}": float(s) for n, s in stds})
+            log.info(
+                "measurement noise on the training / validation states (std per state %s); "
+                "the test trajectories are noise-free",
+                np.round(data.noise_std, 4).tolist(),
+            )
 
     @property
     def checkpoint_dir(self) -> Path:
@@ -257,6 +271,7 @@ class RunRecorder:
                 "random_inputs_ss_rel_err": v.random_mean_error(),
                 **{f"u_star_{j}": float(u) for j, u in enumerate(p.u_star)},
                 **times,
+                **spec_metrics(v),
             }
         )
         self.tags(
@@ -272,8 +287,30 @@ class RunRecorder:
         self.tags({"u_star_trust": trust.tag()[:5000]})
         self.metrics({**trust.metrics, **extra})
 
+    def sweep_input(self, table: pd.DataFrame, figs: Mapping[str, Figure], seconds: float) -> None:
+        """``sweep_input.csv`` (`ssprog.stages.sweep_input`), its figure, and its largest and
+        mean regret and time as metrics."""
+        path = self.out / "sweep_input.csv"
+        table.to_csv(path, index=False)
+        mlflow.log_artifact(str(path))
+        self.figures(figs)
+        ok = table["status"] == "ok"
+        self.metrics(
+            {
+                "sweep_input_max_regret": float(table.loc[ok, "regret"].max()),
+                "sweep_input_mean_regret": float(table.loc[ok, "regret"].mean()),
+                "sweep_input_points_ok": float(ok.sum()),
+                "time_sweep_input_s": seconds,
+            }
+        )
+
     def summary(
-        self, test_error: float, programmed: Programmed, verified: Verified, trust: Trust
+        self,
+        test_error: float,
+        programmed: Programmed,
+        verified: Verified,
+        trust: Trust,
+        sweep: pd.DataFrame | None = None,
     ) -> str:
         """What the run found, a few lines on the console (`summary_lines`) and the same as the
         run's description in markdown (tag ``mlflow.note.content``); returns the console text."""
@@ -287,6 +324,8 @@ class RunRecorder:
             run_name=run.info.run_name or "",
             experiment_id=run.info.experiment_id,
             uri=redact_credentials(self.uri),
+            noise=self._noise,
+            sweep=sweep,
         )
         mlflow.set_tag("mlflow.note.content", summary_markdown(rows))
         text = summary_text(rows)
@@ -340,8 +379,11 @@ def summary_lines(
     run_name: str,
     experiment_id: str,
     uri: str,
+    noise: str | None = None,
+    sweep: pd.DataFrame | None = None,
 ) -> list[tuple[str, str]]:
-    """The end-of-run summary as (label, text) rows: status, test error, u* (at a vertex or on
+    """The end-of-run summary as (label, text) rows: status, test error (``noise``: what
+    noise the training data carry; the test trajectories are noise-free), u* (at a vertex or on
     bounds), predicted vs true objective (ensembles: the members' interval), regret, trust
     (`Trust` verdict and reasons, e.g. u* outside the training inputs' hull; relift gap),
     plausibility of the predicted steady state, the run and how to open it."""
@@ -364,6 +406,9 @@ def summary_lines(
     if programmed.plausibility is None:
         plausible = "not checked"
     command, url = ui_links(uri, experiment_id, run_id)
+    tested = "test trajectories"
+    if noise:
+        tested = f"noise-free test trajectories; {noise}"
     state = f"finished, program {v.status}"
     optimum = f"true optimum {v.optimum.value:.5g} at {_vector(v.optimum.u)}"
     regret = f"{v.regret:.3%} ({optimum})"
@@ -377,10 +422,11 @@ def summary_lines(
         regret += f"; multistable at u*: {len(v.steady_states)} stable steady states {found}"
     rows = [
         ("status", f"{state} ({run_name})" if run_name else state),
-        ("test error", f"{test_error:.2%} (mean multi-step relative error, test trajectories)"),
+        ("test error", f"{test_error:.2%} (mean multi-step relative error, {tested})"),
         ("u*", _vector(p.u_star) + (f" ({'; '.join(where)})" if where else "")),
         ("objective", objective),
         ("regret", regret),
+        *spec_rows(v, sweep),
         ("trust", trust_text),
         ("plausibility", plausible),
         ("run", f"{run_id} in {uri}"),
@@ -388,6 +434,64 @@ def summary_lines(
     if command is not None:
         rows.append(("open", command))
     rows.append(("url", url))
+    return rows
+
+
+def spec_metrics(verified: Verified) -> dict[str, float]:
+    """The spec's check on the true system at u* as metrics: each state bound's true slack
+    (``constraint<k>_slack_true``), all satisfied (1 / 0), the input cost and net objective."""
+    r = verified.spec
+    if r is None:
+        return {}
+    out = {
+        f"constraint{k}_slack_true": c["slack_true"]
+        for k, c in enumerate(r["constraints_at_u_star"])
+    }
+    if r["constraints_at_u_star"]:
+        out["constraints_satisfied"] = float(r["constraints_satisfied"])
+    if r["input_cost"] is not None:
+        out["true_net_objective_at_u_star"] = r["net_objective_at_u_star"]
+        out["true_net_optimum_value"] = r["net_true_optimum"]
+    return out
+
+
+def spec_rows(verified: Verified, sweep: pd.DataFrame | None) -> list[tuple[str, str]]:
+    """Summary rows for the spec (constraints at u* on the true system, the input cost, the
+    fixed inputs) and the sweep, where set."""
+    rows, r = [], verified.spec
+    if r is not None:
+        for c in r["constraints_at_u_star"]:
+            verdict = "satisfied" if c["satisfied"] else "VIOLATED"
+            rows.append(
+                (
+                    "constraint",
+                    f"{c['constraint']}: {verdict} on the true system at u* (true "
+                    f"{c['true']:.5g}, slack {c['slack_true']:.3g}; predicted slack "
+                    f"{c['slack_predicted']:.3g})",
+                )
+            )
+        if r["input_cost"] is not None:
+            rows.append(
+                (
+                    "input cost",
+                    f"w = {r['input_cost']}: w.u* = {r['input_cost_at_u_star']:.5g}, net "
+                    f"objective {r['net_objective_at_u_star']:.5g} (true best "
+                    f"{r['net_true_optimum']:.5g}; the regret is of the net objective)",
+                )
+            )
+        if r["fixed_inputs"]:
+            rows.append(("fixed inputs", str(r["fixed_inputs"])))
+    if sweep is not None:
+        ok = sweep["status"] == "ok"
+        worst = sweep.loc[ok, "regret"].max() if ok.any() else float("nan")
+        rows.append(
+            (
+                "sweep",
+                f"{sweep.columns[0]} over {len(sweep)} values: {int(ok.sum())} verified, "
+                f"regret at most {worst:.3%}, mean {sweep.loc[ok, 'regret'].mean():.3%} "
+                "(sweep_input.csv, figures/sweep_input.png)",
+            )
+        )
     return rows
 
 

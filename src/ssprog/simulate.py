@@ -101,9 +101,12 @@ def simulate(
     dt: float | None = None,
     substeps: int = 1,
 ) -> np.ndarray:
-    """`rk4` or `stiff`, as ``system.integrator`` says (``substeps``: RK4 only)."""
+    """`rk4`, `stiff` or libroadrunner's CVODE (SBML systems: ``simulate_cvode``), as
+    ``system.integrator`` says (``substeps``: RK4 only)."""
     if system.integrator == "rk4":
         return rk4(system, x0, u, n_steps, dt=dt, substeps=substeps)
+    if system.integrator == "cvode":
+        return system.simulate_cvode(x0, u, n_steps, dt=dt)
     return stiff(system, x0, u, n_steps, dt=dt, method=system.integrator)
 
 

@@ -9,11 +9,21 @@ from __future__ import annotations
 from dataclasses import dataclass, field, fields
 
 import numpy as np
+import torch
 from scipy.optimize import least_squares, minimize
 
-from ssprog.equilibria import attracting_equilibria, class_basis, max_real_eigenvalues
+from ssprog.equilibria import (
+    attracting_equilibria,
+    class_basis,
+    max_real_eigenvalues,
+    newton_roots,
+    solve_on_class,
+    steady_state_sensitivity,
+)
 from ssprog.programming.objectives import Objective
-from ssprog.simulate import SteadyStateResult, simulate_to_steady_state
+from ssprog.programming.sampling import grid_points, resolve_design, sobol_points
+from ssprog.programming.spec import ProgramSpec
+from ssprog.simulate import SteadyStateResult, simulate, simulate_to_steady_state
 from ssprog.systems.base import System
 
 
@@ -70,7 +80,10 @@ def true_steady_state(
     """
     u = np.atleast_2d(np.asarray(u, float))
     begin = x0 if starts is None else np.asarray(starts, float)
-    res = simulate_to_steady_state(system, begin, u, tol=tol, max_time=max_time)
+    if system.steady_state == "root":
+        res = _settle_by_roots(system, u, begin, x0, tol, max_time)
+    else:
+        res = simulate_to_steady_state(system, begin, u, tol=tol, max_time=max_time)
     if system.conservation_laws() is not None:  # slow modes: finish by solving on the class
         todo = np.flatnonzero(~res.reached & res.physical)
         if todo.size:
@@ -98,6 +111,49 @@ def true_steady_state(
     return TrueSteadyStates(**kept, max_real_eig=eig)
 
 
+def _settle_by_roots(
+    system: System, u: np.ndarray, begin: np.ndarray, x0: np.ndarray, tol: float, max_time: float
+) -> SteadyStateResult:
+    """``system.steady_state=root``: simulate ``settle_time`` (the system's integrator), then
+    batched Newton on f(x, u) = 0 on the class of ``x0``; a root is taken where it is physical,
+    attracting on the class and the vector field at the simulated state points towards it (the
+    trajectory is heading there). The other inputs are simulated on for the rest of
+    ``max_time`` as ``steady_state=simulate`` does."""
+    x = np.broadcast_to(np.asarray(begin, float), (len(u), system.n_states)).copy()
+    settle = min(system.settle_time, max_time)
+    steps = int(np.ceil(settle / system.dt)) if settle > 0 else 0
+    physical = system.is_physical(x)
+    if steps:
+        with np.errstate(over="ignore", invalid="ignore"):
+            traj = simulate(system, x, u, steps, dt=settle / steps)
+        physical = np.all(system.is_physical(traj), axis=1)
+        x = traj[:, -1]
+    C = system.conservation_laws()
+    totals = None if C is None else C @ np.asarray(x0, float)
+    roots = newton_roots(system, u, x, totals, tol=tol)
+    for i in np.flatnonzero(~roots.converged & physical):  # Levenberg-Marquardt where stuck
+        with np.errstate(over="ignore", invalid="ignore"):
+            xi = solve_on_class(system, u[i], x[i], totals)
+            rate = np.abs(system.rhs(xi, u[i])).max() / (1 + np.abs(xi).max())
+        if rate < tol:
+            roots.x[i], roots.converged[i] = xi, True
+    with np.errstate(over="ignore", invalid="ignore"):
+        f = system.rhs(x, u)
+        heading = np.einsum("bi,bi->b", f, roots.x - x) > 0
+        at_rest = np.abs(f).max(axis=1) / (1 + np.abs(x).max(axis=1)) < tol  # settled already
+    ok = roots.converged & physical & system.is_physical(roots.x) & (heading | at_rest)
+    ok[ok] = max_real_eigenvalues(system, roots.x[ok], u[ok]) < 0
+    out = SteadyStateResult(x=roots.x, reached=ok, physical=physical.copy(), n_steps=steps)
+    rest = np.flatnonzero(~ok & physical)
+    if rest.size:
+        left = max_time - settle
+        more = simulate_to_steady_state(system, x[rest], u[rest], tol=tol, max_time=left)
+        out.x[rest], out.reached[rest], out.physical[rest] = more.x, more.reached, more.physical
+        out.n_steps = steps + more.n_steps
+    out.x[~ok & ~physical] = x[~ok & ~physical]
+    return out
+
+
 @dataclass
 class TrueOptimum:
     """The best steady-state objective on the true system over the input box."""
@@ -109,12 +165,12 @@ class TrueOptimum:
     grid_x: np.ndarray
     grid_ok: np.ndarray  # settled at a stable steady state (the candidates)
     grid_unstable: np.ndarray | None = None  # settled at an equilibrium that does not attract
+    design: str = "grid"  # grid_u: the n^m grid or a Sobol design (`true_optimum`'s design)
 
 
 def input_grid(bounds, n: int) -> np.ndarray:
     """A regular n^m grid over the box, shape (n^m, m)."""
-    axes = [np.linspace(lo, hi, n) for lo, hi in bounds]
-    return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(bounds))
+    return grid_points(bounds, n)
 
 
 def true_optimum(
@@ -125,11 +181,25 @@ def true_optimum(
     n_refine: int = 3,
     tol: float = 1e-9,
     max_time: float = 1000.0,
+    spec: ProgramSpec | None = None,
+    design: str = "grid",
+    n_sobol: int = 2048,
+    seed: int = 0,
 ) -> TrueOptimum:
     """Dense grid of true steady states, then bounded local refinement from the best points;
-    only stable steady states are candidates (unstable grid points are in ``grid_unstable``)."""
-    bounds = system.input_bounds
-    grid = input_grid(bounds, n_grid)
+    only stable steady states are candidates (unstable grid points are in ``grid_unstable``).
+    ``design`` (`ssprog.programming.sampling.DESIGNS`): ``grid`` (the ``n_grid``^m grid,
+    refined by L-BFGS-B on finite differences) or ``sobol`` (``n_sobol`` scrambled Sobol
+    points drawn with ``seed``, refined by SLSQP with exact gradients,
+    `refine_with_gradients`); ``auto``: grid for m <= 2, sobol above.
+    ``spec`` (`ssprog.programming.spec.ProgramSpec`): its fixed inputs are held, its input
+    cost is in the loss and only steady states within its state bounds are candidates
+    (`refine_spec`); ``value`` stays J, without the cost."""
+    bounds = system.input_bounds if spec is None else spec.box(system.input_bounds)
+    sobol = resolve_design(design, system.n_inputs) == "sobol"
+    grid = sobol_points(bounds, n_sobol, seed) if sobol else input_grid(bounds, n_grid)
+    if spec is not None:  # a held input's collapsed axis repeats every point
+        grid = np.unique(grid, axis=0)
     res = true_steady_state(system, grid, x0, tol=tol, max_time=max_time)
     ok = res.stable
     if not ok.any():
@@ -137,13 +207,27 @@ def true_optimum(
         why = f" ({unstable} grid inputs stopped at unstable equilibria)" if unstable else ""
         raise NoSteadyState(f"no stable steady state reached anywhere on the input grid{why}")
     loss = np.where(ok, objective.loss(res.x), np.inf)
+    if spec is not None:
+        loss = spec_loss(objective, spec, res.x, grid, ok)
     best_u, best_loss = grid[np.argmin(loss)], float(loss.min())
 
     def f(u: np.ndarray) -> float:
         r = true_steady_state(system, u[None], x0, tol=tol, max_time=max_time, polish=True)
         return float(objective.loss(r.x[0])) if r.stable[0] else 1e300
 
-    for u0 in grid[np.argsort(loss)[:n_refine]]:
+    refine_from = grid[np.argsort(loss)[:n_refine]]
+    if spec is not None:  # the net loss, under the state bounds
+        best_u, best_loss = refine_spec(
+            system, objective, spec, x0, refine_from, (best_u, best_loss), tol, max_time
+        )
+        refine_from = refine_from[:0]
+    elif sobol:  # SLSQP on the implicit-function gradient of the true steady state
+        near = res.x[np.argsort(loss)[:n_refine]]  # their simulated states: warm starts
+        best_u, best_loss = refine_with_gradients(
+            system, objective, x0, refine_from, (best_u, best_loss), tol, max_time, near=near
+        )
+        refine_from = refine_from[:0]
+    for u0 in refine_from:
         sol = minimize(
             f,
             u0,
@@ -162,7 +246,167 @@ def true_optimum(
         grid_x=res.x,
         grid_ok=ok,
         grid_unstable=res.unstable,
+        design="sobol" if sobol else "grid",
     )
+
+
+class _Unsettled(RuntimeError):
+    """No stable true steady state at a point SLSQP asked for (that start is dropped)."""
+
+
+def refine_with_gradients(
+    system: System,
+    objective: Objective,
+    x0: np.ndarray,
+    starts: np.ndarray,
+    best: tuple[np.ndarray, float],
+    tol: float = 1e-9,
+    max_time: float = 1000.0,
+    maxiter: int = 100,
+    near: np.ndarray | None = None,
+) -> tuple[np.ndarray, float]:
+    """Bounded SLSQP from each of ``starts`` (B, m) with exact gradients of the true steady
+    state: x(u) is continued from the previous point's root (`solve_on_class` on the class of
+    ``x0``, from ``near`` (B, n), the starts' simulated states, at first; simulated from
+    ``x0`` where that root is not an attracting one), dx/du by the implicit-function theorem
+    (`steady_state_sensitivity`), dJ/dx by autograd. The end points are simulated again from
+    ``x0`` (one batch) and count only where that steady state is stable; returns the best
+    (u, loss), ``best`` if none beats it."""
+    C = system.conservation_laws()
+    totals = None if C is None else C @ np.asarray(x0, float)
+    lo, hi = np.array(system.input_bounds, float).T
+
+    def simulated(u: np.ndarray) -> np.ndarray | None:
+        r = true_steady_state(system, u[None], x0, tol=tol, max_time=max_time, polish=True)
+        return r.x[0] if r.stable[0] else None
+
+    def root(u: np.ndarray, x_near: np.ndarray) -> np.ndarray:
+        x = solve_on_class(system, u, x_near, totals)
+        rate = np.abs(system.rhs(x, u)).max() / (1 + np.abs(x).max())
+        if rate < tol and system.is_physical(x) and max_real_eigenvalues(system, x, u)[0] < 0:
+            return x
+        x = simulated(u)
+        if x is None:
+            raise _Unsettled(f"no stable true steady state at u={u.tolist()}")
+        return x
+
+    starts = np.atleast_2d(np.asarray(starts, float))
+    if near is None:
+        near = true_steady_state(system, starts, x0, tol=tol, max_time=max_time).x
+    ends = []
+    for u0, x_start in zip(starts, near, strict=True):
+        last = {"x": x_start}
+
+        def value_and_grad(u: np.ndarray, last=last) -> tuple[float, np.ndarray]:
+            u = np.clip(u, lo, hi)
+            last["x"] = x = root(u, last["x"])
+            xt = torch.tensor(x, requires_grad=True)
+            loss = objective.loss(xt)
+            (dldx,) = torch.autograd.grad(loss, xt)
+            return float(loss.detach()), dldx.numpy() @ steady_state_sensitivity(system, x, u)
+
+        try:
+            sol = minimize(
+                value_and_grad,
+                u0,
+                jac=True,
+                method="SLSQP",
+                bounds=list(zip(lo, hi, strict=True)),
+                options={"maxiter": maxiter, "ftol": 1e-13},
+            )
+        except (_Unsettled, np.linalg.LinAlgError, ValueError):
+            continue
+        ends.append(np.clip(sol.x, lo, hi))
+    best_u, best_loss = best
+    if not ends:
+        return best_u, best_loss
+    ends = np.array(ends)
+    r = true_steady_state(system, ends, x0, tol=tol, max_time=max_time, polish=True)
+    loss = np.where(r.stable, objective.loss(r.x), np.inf)
+    if loss.min() < best_loss:
+        best_u, best_loss = ends[np.argmin(loss)], float(loss.min())
+    return best_u, best_loss
+
+
+class Infeasible(NoSteadyState):
+    """No true steady state on the input grid satisfies the program's state bounds."""
+
+
+def spec_loss(
+    objective: Objective, spec: ProgramSpec, x: np.ndarray, u: np.ndarray, ok: np.ndarray
+) -> np.ndarray:
+    """The net loss (loss + input cost) at true steady states x (B, n) under u (B, m); inf
+    where not ``ok`` or outside the spec's state bounds (`Infeasible` where that is all)."""
+    feasible = ok & spec.feasible(x)
+    if ok.any() and not feasible.any():
+        raise Infeasible(
+            "no stable true steady state on the input grid satisfies program.constraints "
+            f"({', '.join(b.describe() for b in spec.bounds)})"
+        )
+    return np.where(feasible, objective.loss(x) + spec.cost(u), np.inf)
+
+
+def refine_spec(
+    system: System,
+    objective: Objective,
+    spec: ProgramSpec,
+    x0: np.ndarray,
+    starts: np.ndarray,
+    best: tuple[np.ndarray, float],
+    tol: float = 1e-9,
+    max_time: float = 1000.0,
+) -> tuple[np.ndarray, float]:
+    """Local refinement of the net loss over the free inputs from each of ``starts`` (B, m):
+    L-BFGS-B, or SLSQP with the state bounds as constraints on the true (polished) steady
+    state, finite differences throughout; returns the best (u, loss), ``best`` if none beats
+    it. A point counts only where its steady state is stable and within the bounds (1e-9)."""
+    free = spec.free
+    if not free:
+        return best
+    box = [system.input_bounds[j] for j in free]
+    cache: dict[tuple, tuple[np.ndarray, bool]] = {}
+
+    def at(v: np.ndarray) -> tuple[np.ndarray, bool]:
+        u = spec.full(np.clip(v, *np.array(box).T))
+        key = tuple(np.round(u, 15))
+        if key not in cache:
+            r = true_steady_state(system, u[None], x0, tol=tol, max_time=max_time, polish=True)
+            cache[key] = (r.x[0], bool(r.stable[0]))
+        return cache[key]
+
+    def f(v: np.ndarray) -> float:
+        x, stable = at(v)
+        return float(objective.loss(x) + spec.cost(spec.full(v))) if stable else 1e300
+
+    def g(v: np.ndarray) -> np.ndarray:
+        x, stable = at(v)
+        return spec.slacks(x) if stable else -np.ones(len(spec.bounds))
+
+    best_u, best_loss = best
+    for u0 in starts:
+        v0 = np.asarray(u0, float)[free]
+        if spec.bounds:
+            sol = minimize(
+                f,
+                v0,
+                method="SLSQP",
+                bounds=box,
+                constraints=[{"type": "ineq", "fun": g}],
+                options={"eps": 1e-7, "ftol": 1e-14, "maxiter": 100},
+            )
+        else:
+            sol = minimize(
+                f,
+                v0,
+                method="L-BFGS-B",
+                bounds=box,
+                options={"eps": 1e-7, "ftol": 1e-14, "gtol": 1e-10, "maxiter": 100},
+            )
+        v = np.clip(sol.x, *np.array(box).T)
+        ok = not spec.bounds or bool(np.all(g(v) >= -1e-9))
+        if ok and f(v) < best_loss:
+            best_u, best_loss = spec.full(v), f(v)
+    return best_u, best_loss
 
 
 def steady_state_or_raise(

@@ -10,6 +10,7 @@ from typing import Any
 from omegaconf import DictConfig, ListConfig
 
 from ssprog.config.errors import require as _require
+from ssprog.programming.sampling import DESIGNS, resolve_design
 from ssprog.systems.base import System
 
 
@@ -61,17 +62,20 @@ def check_memory(cfg: DictConfig, system: System) -> None:
             f"{n} trajectories x {gen.n_steps} samples x {width} states and inputs x 8 bytes "
             f"= {_size(need)}, {more}",
         )
-    m = system.n_inputs
-    for key, n in (
-        ("program.verify.true_grid", cfg.program.verify.true_grid),
-        ("program.n_grid", cfg.program.n_grid),
+    m, p = system.n_inputs, cfg.program
+    for key, n, design, n_sobol in (
+        ("program.verify.true_grid", p.verify.true_grid, p.verify.design, p.verify.n_sobol),
+        ("program.n_grid", p.n_grid, p.starts, p.n_sobol),
     ):
-        need = n**m * width * 8
+        if design in DESIGNS and resolve_design(design, m) == "sobol":  # instead of the grid
+            need, what = n_sobol * width * 8, f"{n_sobol} Sobol points"
+            key = key.rsplit(".", 1)[0] + ".n_sobol"
+        else:
+            need, what = n**m * width * 8, f"{n}^{m} = {n**m} grid points"
         _require(
             need <= limit,
             key,
-            f"{n}^{m} = {n**m} grid points x {width} states and inputs x 8 bytes "
-            f"= {_size(need)}, {more}",
+            f"{what} x {width} states and inputs x 8 bytes = {_size(need)}, {more}",
         )
 
 

@@ -27,6 +27,22 @@ class SystemConfig:
     state_bounds: list[Any] | None = None  # checked by System (nested types: OmegaConf)
     # data generation: rk4 (fixed steps, max_step) | bdf | radau (scipy, adaptive implicit)
     integrator: str = "rk4"
+    # true steady states: simulate (RK4 until at rest) | root (settle_time of simulation, then
+    # Newton on f(x, u) = 0 where the root attracts); settle_time null: 10 dt
+    steady_state: str = "simulate"
+    settle_time: float | None = None
+
+
+@dataclass
+class SBMLSystemConfig(SystemConfig):
+    """`ssprog.systems.sbml.SBMLSystem`: a model file, its inducer ids and the state species."""
+
+    _target_: str = "ssprog.systems.sbml.SBMLSystem"
+    path: str = MISSING  # .xml / .sbml (SBML) or .ant (Antimony)
+    inputs: list[str] = MISSING  # global parameters or boundary species held constant
+    input_scale: str = "linear"  # linear | log: how the data generators draw input values
+    states: list[str] | None = None  # floating species (null: all, in model order)
+    outputs: list[str] | None = None  # ids reported alongside the states (null: none)
 
 
 @dataclass
@@ -79,6 +95,10 @@ class DatasetConfig:
     n_val: int = 10
     n_test: int = 50
     batch_size: int = 128
+    # Gaussian measurement noise on the training / validation states (test stays noise-free):
+    # relative: sigma * each state's std over the dataset; absolute: sigma in state units
+    noise: float = 0.0
+    noise_kind: str = "relative"  # relative | absolute
 
 
 @dataclass
@@ -100,10 +120,13 @@ class CsvDatasetConfig(DatasetConfig):
 class EnsembleKeys:
     """Keys every model choice has beside its constructor's: an ensemble of ``ensemble``
     members from seeds seed, seed + 1, ... (``bootstrap``: each on a resample of the training
-    trajectories); read by the job, not passed to the estimator."""
+    trajectories); ``ensemble_training``: ``batched`` trains deepDMD members as one grouped
+    model where they can be grouped (`ssprog.models.ensemble`), else one after another as
+    ``sequential``; read by the job, not passed to the estimator."""
 
     ensemble: int = 1
     bootstrap: bool = False
+    ensemble_training: str = "batched"
 
 
 @dataclass
@@ -250,9 +273,25 @@ class VerifyConfig:
     max_time: float = 1000.0
     true_grid: int = 41
     n_refine: int = 3
+    # the true optimum's points: auto (grid for m <= 2, sobol above) | grid (true_grid^m) |
+    # sobol (n_sobol scrambled Sobol points, a power of two, drawn with seed; SLSQP on the
+    # implicit-function gradient of the true steady state from the n_refine best)
+    design: str = "auto"
+    n_sobol: int = 2048
+    seed: int = 0  # the true optimum's own seed (not the job's: it is shared across seeds)
     n_random: int = 10
     # initial states that probe u* for other stable steady states (multistability; 0: none)
     n_initial_states: int = 8
+
+
+@dataclass
+class SweepInputConfig:
+    """One input held at each of ``n`` values across its box (or at ``values``), the others
+    programmed at each: the table ``sweep_input.csv`` and the figure ``sweep_input.png``."""
+
+    input: str | None = None  # an input name (null: no sweep)
+    n: int = 20
+    values: list[float] | None = None  # explicit values (instead of n across the box)
 
 
 @dataclass
@@ -267,6 +306,10 @@ class ProgramConfig:
     sense: str = "max"
     n_grid: int = 11
     n_best: int = 3
+    # the multistart's candidate points: auto (grid for m <= 2, sobol above) | grid (n_grid^m)
+    # | sobol (n_sobol scrambled Sobol points, a power of two, drawn with the job's seed)
+    starts: str = "auto"
+    n_sobol: int = 1024
     max_spectral_radius: float = 1.0
     # mixed forms: rho(A(u)) <= 1 - stability_margin is a program constraint (null: off)
     stability_margin: float | None = 0.01
@@ -280,6 +323,12 @@ class ProgramConfig:
     # or fewer than trust_agree of the members find (about) the same u*
     trust_width: float = 0.05
     trust_agree: float = 0.6
+    # design requirements (`ssprog.programming.spec`); the defaults add none
+    constraints: list[str] = field(default_factory=list)  # ["x4 <= 2"]: on the steady state
+    input_cost: Any = None  # [w per input] or {input: w}: J - w.u (max), J + w.u (min)
+    fixed_inputs: Any = None  # {input: value}: held there (a mapping; checked by validate)
+    # the programmed input-output function: {input: u1, n: 20} (input null: off)
+    sweep_input: SweepInputConfig = field(default_factory=SweepInputConfig)
     verify: VerifyConfig = field(default_factory=VerifyConfig)
 
 
@@ -391,6 +440,7 @@ def register() -> None:
     cs.store(group="search", name="search_schema", node=SearchConfig)
     cs.store(group="loop", name="loop_schema", node=LoopConfig)
     cs.store(group="system", name="system_schema", node=SystemConfig)
+    cs.store(group="system", name="sbml_schema", node=SBMLSystemConfig)
     cs.store(group="dataset", name="step_inputs_schema", node=StepInputsDatasetConfig)
     cs.store(group="dataset", name="ramp_inputs_schema", node=RampInputsDatasetConfig)
     cs.store(group="dataset", name="csv_schema", node=CsvDatasetConfig)

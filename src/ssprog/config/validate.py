@@ -9,6 +9,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
 from hydra.utils import instantiate
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
@@ -19,6 +20,8 @@ from ssprog.config.values import ACCEPTS_INF, LOWER, UPPER, check_values
 from ssprog.data.trajectories import TrajectoryData
 from ssprog.models.contract import Estimator
 from ssprog.programming.objectives import Objective, Ratio, TargetPoint, TargetState
+from ssprog.programming.sampling import DESIGNS, is_power_of_two
+from ssprog.programming.spec import ProgramSpec, build_spec
 from ssprog.systems.base import System
 
 __all__ = [
@@ -118,6 +121,8 @@ class Validated:
     new_estimator: Callable[[], Estimator] | None = None  # ensembles: one more member
     members: int = 1
     bootstrap: bool = False
+    spec: ProgramSpec | None = None  # program.constraints / input_cost / fixed_inputs, if any
+    sweep: tuple[int, np.ndarray] | None = None  # program.sweep_input: (input index, values)
 
 
 #: what the command line's precheck validated, by the job's config, for the job to reuse
@@ -166,6 +171,8 @@ def validate(cfg: DictConfig) -> Validated:
     scheduler = _build(cfg.scheduler, "scheduler", convert="none") if cfg.scheduler else None
     OmegaConf.resolve(cfg)
     objective = done.objective if done else build_objective(cfg.program, system)
+    spec = done.spec if done else program_spec(cfg.program, system)
+    sweep = done.sweep if done else _sweep_input(cfg.program, system)
     members = int(cfg.model.get("ensemble", 1))
     bootstrap = bool(cfg.model.get("bootstrap", False))
     _require(
@@ -190,12 +197,104 @@ def validate(cfg: DictConfig) -> Validated:
             functools.partial(instantiate, node, _convert_="all"),
             members,
             bootstrap,
+            spec,
+            sweep,
         )
-    return Validated(system, objective, source, estimator, optimizer, scheduler)
+    return Validated(
+        system, objective, source, estimator, optimizer, scheduler, spec=spec, sweep=sweep
+    )
+
+
+def _plain(node: Any) -> Any:
+    """A config node as plain Python (lists, dicts, scalars)."""
+    if isinstance(node, DictConfig | ListConfig):
+        return OmegaConf.to_container(node, resolve=True)
+    return node
+
+
+def _numbers(values: Any, key: str) -> None:
+    """Refuse a non-number among ``values`` (a list or a mapping's values), naming ``key``."""
+    items = values.items() if isinstance(values, dict) else enumerate(values)
+    for k, x in items:
+        at = f".{k}" if isinstance(values, dict) else f"[{k}]"
+        _require(
+            isinstance(x, int | float) and not isinstance(x, bool),
+            f"{key}{at}",
+            f"must be a number, got {x!r}",
+        )
+
+
+def program_spec(program: DictConfig, system: System) -> ProgramSpec | None:
+    """The ``program`` group's constraints, input cost and fixed inputs as a `ProgramSpec`
+    (None where none is set: the program is the plain one)."""
+    constraints = list(_plain(program.get("constraints")) or [])
+    cost, fixed = _plain(program.get("input_cost")), _plain(program.get("fixed_inputs"))
+    if not constraints and cost is None and not fixed:
+        return None
+    if cost is not None:
+        _require(
+            isinstance(cost, list | dict),
+            "program.input_cost",
+            f"must be a list of {system.n_inputs} weights (one per input) or a mapping "
+            f"input -> weight, got {cost!r}",
+        )
+        _numbers(cost, "program.input_cost")
+    if fixed is not None:
+        _require(
+            isinstance(fixed, dict),
+            "program.fixed_inputs",
+            f"must be a mapping input -> value, e.g. {{{system.input_names[0]}: 1.0}}, got "
+            f"{fixed!r}",
+        )
+        _numbers(fixed, "program.fixed_inputs")
+    try:
+        return build_spec(
+            system.state_names,
+            system.input_names,
+            system.input_bounds,
+            constraints,
+            cost,
+            fixed,
+        )
+    except ValueError as err:  # its message starts with the key
+        raise ConfigError(str(err)) from err
+
+
+def _sweep_input(program: DictConfig, system: System) -> tuple[int, np.ndarray] | None:
+    """``program.sweep_input``: the swept input's index and its values (n across its box, or
+    the explicit ``values``), or None when ``input`` is null."""
+    sw = program.get("sweep_input")
+    if sw is None or sw.get("input") is None:
+        return None
+    names = list(system.input_names)
+    _require(
+        sw.input in names,
+        "program.sweep_input.input",
+        f"unknown input {sw.input!r} (inputs: {', '.join(names)})",
+    )
+    j = names.index(sw.input)
+    held = _plain(program.get("fixed_inputs")) or {}
+    _require(
+        sw.input not in held,
+        "program.sweep_input.input",
+        f"{sw.input} is also in program.fixed_inputs; a swept input cannot be held",
+    )
+    lo, hi = system.input_bounds[j]
+    if sw.get("values") is None:
+        return j, np.linspace(lo, hi, int(sw.n))
+    values = [float(x) for x in sw["values"]]
+    _require(bool(values), "program.sweep_input.values", "must not be empty (or null: use n)")
+    for i, x in enumerate(values):
+        _require(
+            lo <= x <= hi,
+            f"program.sweep_input.values[{i}]",
+            f"{x:g} is outside the input box of {sw.input}: [{lo:g}, {hi:g}]",
+        )
+    return j, np.array(values)
 
 
 #: keys of every model group that the job reads (`ssprog.config.schema.EnsembleKeys`)
-ENSEMBLE_KEYS = ("ensemble", "bootstrap")
+ENSEMBLE_KEYS = ("ensemble", "bootstrap", "ensemble_training")
 
 
 def estimator_node(model: DictConfig) -> DictConfig:
@@ -206,6 +305,12 @@ def estimator_node(model: DictConfig) -> DictConfig:
 def _check_ensemble(cfg: DictConfig) -> None:
     k = cfg.model.get("ensemble", 1)
     _require(k >= 1, "model.ensemble", f"must be >= 1 (1: one model), got {k}")
+    how = cfg.model.get("ensemble_training", "batched")
+    _require(
+        how in ("batched", "sequential"),
+        "model.ensemble_training",
+        f"must be batched or sequential, got {how!r}",
+    )
     _require(
         k == 1 or not cfg.get("resume"),
         "resume",
@@ -275,6 +380,7 @@ def _check_data(cfg: DictConfig, system: System) -> Callable[..., TrajectoryData
     """Check the dataset group; return its data source (a measured file is read here)."""
     d = cfg.dataset
     gen = d.generator
+    _check_noise(cfg)
     source = _read_measured(cfg, system) if "path" in gen else None
     if "n_trajectories" in gen:
         _require(
@@ -314,6 +420,35 @@ def _check_data(cfg: DictConfig, system: System) -> Callable[..., TrajectoryData
     return source
 
 
+def _check_noise(cfg: DictConfig) -> None:
+    """``dataset.noise`` / ``noise_kind``: a known kind; no noise on measured data (already
+    noisy, and the test error would no longer be against a noise-free truth) nor with
+    ``model.rest_weight`` (noisy trajectories never end at rest)."""
+    from ssprog.data.noise import NOISE_KINDS
+
+    d = cfg.dataset
+    noise, kind = d.get("noise", 0.0), d.get("noise_kind", "relative")
+    _require(
+        kind in NOISE_KINDS,
+        "dataset.noise_kind",
+        f"must be one of {', '.join(NOISE_KINDS)}, got {kind!r}",
+    )
+    if not noise:
+        return
+    _require(
+        "path" not in d.generator,
+        "dataset.noise",
+        f"{noise} adds simulated noise, but dataset=csv data are measured (already noisy, with "
+        "no noise-free truth to test against): set dataset.noise=0",
+    )
+    _require(
+        not cfg.model.get("rest_weight", 0),
+        "dataset.noise",
+        f"{noise}: noisy trajectories never end at rest, which model.rest_weight="
+        f"{cfg.model.get('rest_weight')} fits: set model.rest_weight=0 or dataset.noise=0",
+    )
+
+
 def _per_state(value: Any, key: str, n: int) -> list[float]:
     """A scalar or one number per state, as ``n`` floats."""
     items = list(value) if isinstance(value, ListConfig) else [value]
@@ -350,6 +485,13 @@ def _check_program(cfg: DictConfig) -> None:
         "program.sense",
         f"must be 'max' or 'min', got {cfg.program.sense!r}",
     )
+    for key, design, n in (
+        ("program.starts", cfg.program.starts, cfg.program.n_sobol),
+        ("program.verify.design", cfg.program.verify.design, cfg.program.verify.n_sobol),
+    ):
+        _require(design in DESIGNS, key, f"must be one of {', '.join(DESIGNS)}, got {design!r}")
+        n_key = key.rsplit(".", 1)[0] + ".n_sobol"
+        _require(is_power_of_two(n), n_key, f"must be a power of two (a Sobol design), got {n}")
 
 
 def _fill_sizes(cfg: DictConfig, system: System) -> None:

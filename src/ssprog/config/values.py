@@ -25,6 +25,7 @@ LOWER: dict[str, tuple[float, bool]] = {
     "system.params.*": (0, False),  # rate constants, binding constants, decay rates
     "dataset.batch_size": (1, False),
     "dataset.n_val": (0, False),
+    "dataset.noise": (0, False),  # 0: noise-free
     "dataset.generator.n_trajectories": (1, False),
     "dataset.generator.n_steps": (2, False),
     "dataset.generator.substeps": (1, False),
@@ -61,16 +62,20 @@ LOWER: dict[str, tuple[float, bool]] = {
     "trainer.diverge_patience": (1, False),
     "trainer.gradient_clip_val": (0, False),
     "program.n_grid": (1, False),
+    "program.n_sobol": (1, False),
     "program.n_best": (1, False),
     "program.max_spectral_radius": (0, True),
     "program.newton_tol": (0, True),
     "program.newton_maxiter": (1, False),
     "program.kappa": (0, False),
     "program.trust_width": (0, True),
+    "program.sweep_input.n": (2, False),
     "program.verify.tol": (0, True),
     "program.verify.max_time": (0, True),
     "program.verify.true_grid": (2, False),
     "program.verify.n_refine": (0, False),
+    "program.verify.n_sobol": (1, False),
+    "program.verify.seed": (0, False),
     "program.verify.n_random": (0, False),
     "program.verify.n_initial_states": (0, False),
     "loop.initial_trajectories": (1, False),
@@ -99,6 +104,7 @@ LOWER: dict[str, tuple[float, bool]] = {
 #: upper bounds, as `LOWER` (numpy's and scikit-learn's seeds are 32-bit)
 UPPER: dict[str, tuple[float, bool]] = {
     "seed": (2**32 - 1, False),
+    "program.verify.seed": (2**32 - 1, False),
     "model.x_observables[].seed": (2**32 - 1, False),
     "model.u_observables[].seed": (2**32 - 1, False),
     "scheduler.factor": (1, True),

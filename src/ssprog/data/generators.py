@@ -49,6 +49,14 @@ def onto_class(system: System, x: np.ndarray, width: np.ndarray) -> np.ndarray:
     return out
 
 
+def _draw_inputs(system: System, rng: np.random.Generator, shape: tuple[int, ...]) -> np.ndarray:
+    """Inputs uniform in the box, or log-uniform where ``system.input_scale`` is ``log``."""
+    if getattr(system, "input_scale", "linear") == "log":
+        low, high = np.log(system.input_low), np.log(system.input_high)
+        return np.exp(rng.uniform(low, high, size=shape))
+    return rng.uniform(system.input_low, system.input_high, size=shape)
+
+
 def _check_counts(n_trajectories: int, n_steps: int) -> None:
     if n_trajectories < 1:
         raise ValueError(f"dataset.n_trajectories must be >= 1, got {n_trajectories}")
@@ -70,7 +78,8 @@ def step_inputs(
     """Trajectories from random initial states, each under its own random constant input,
     then ``n_unforced`` more with u = 0 (for two-stage DMDc).
 
-    Inputs are uniform in the system's input box; ``n_steps`` samples are taken per trajectory
+    Inputs are uniform in the system's input box (log-uniform where ``system.input_scale`` is
+    ``log``); ``n_steps`` samples are taken per trajectory
     (so each holds ``n_steps - 1`` transitions, as in the paper's 100 time steps).
     ``on_class``: initial states on the conservation class of ``system.x0`` (`onto_class`).
     Simulated with ``system.integrator`` (`ssprog.simulate.simulate`; ``substeps``: RK4 only).
@@ -78,7 +87,7 @@ def step_inputs(
     _check_counts(n_trajectories, n_steps)
     rng = np.random.default_rng(seed)
     x0 = _initial_states(system, n_trajectories, x0_low, x0_high, rng, on_class)
-    u = rng.uniform(system.input_low, system.input_high, size=(n_trajectories, system.n_inputs))
+    u = _draw_inputs(system, rng, (n_trajectories, system.n_inputs))
     if n_unforced < 0:
         raise ValueError(f"dataset.n_unforced must be >= 0, got {n_unforced}")
     x0 = np.vstack([x0, _initial_states(system, n_unforced, x0_low, x0_high, rng, on_class)])
@@ -136,13 +145,16 @@ def ramp_inputs(
     `ssprog.simulate.simulate`) evaluates u(t) inside every RK4 stage or solver step; the
     recorded per-step input is its value at the middle of each
     sample interval. ``on_class``: initial states on the conservation class of ``system.x0``
-    (`onto_class`), so every trajectory has the totals the program is solved for.
+    (`onto_class`), so every trajectory has the totals the program is solved for. A system
+    with ``input_scale="log"`` (``system.input_scale``) draws log-uniformly whatever this says.
     """
     _check_counts(n_trajectories, n_steps)
     if not 0 < tau_low <= tau_high:
         raise ValueError(
             f"dataset.tau_low / tau_high: need 0 < tau_low <= tau_high, got {tau_low}, {tau_high}"
         )
+    if getattr(system, "input_scale", "linear") == "log":
+        input_scale = "log"  # the system's inducers span decades (system.input_scale)
     check_ramp_options(system, input_scale, start)
     rng = np.random.default_rng(seed)
     x0 = _initial_states(system, n_trajectories, x0_low, x0_high, rng, on_class)

@@ -88,6 +88,11 @@ def loop_settings(cfg: DictConfig) -> LoopSettings:
         "next",
         "measured data (dataset=csv) need loop.next: the file the next design is written to",
     )
+    if cfg.dataset.get("noise", 0):  # the rounds' data (stages.design) are noise-free
+        raise ConfigError(
+            f"dataset.noise: {cfg.dataset.noise}: ssprog-loop does not add measurement noise "
+            "to its rounds' data yet; set dataset.noise=0"
+        )
     k = cfg.model.get("ensemble", 1)
     if k < 2:
         raise ConfigError(

@@ -10,9 +10,10 @@ reuses the one-step term's lifts psi_x(z_0), psi_u(v) instead of recomputing the
 values; ``share_lifts=False`` recomputes them, as `DeepKoopman.loss` does).
 
 Only the additive form is grouped (``mixed='none'``, no fixed dictionaries, no ``conserve``,
-no ``rest_weight``); ``stability_weight``, ``lambda1``, ``lambda2`` are. Measured on the
-default IFFL job against K sequential fits and against `torch.func.vmap` over stacked
-parameters in ``benchmarks/ensemble_training.py``.
+no ``rest_weight``); ``stability_weight``, ``lambda1``, ``lambda2`` are. The job trains
+ensembles with it (`ssprog.training.ensemble.fit_grouped`, ``model.ensemble_training``).
+Measured on the default IFFL job against K sequential fits and against `torch.func.vmap` over
+stacked parameters in ``benchmarks/ensemble_training.py``.
 """
 
 from __future__ import annotations
@@ -24,6 +25,10 @@ import torch
 from torch import nn
 
 from ssprog.models.deepdmd import DeepKoopman
+
+#: `GroupedDeepKoopman._net_rows` lifts only the distinct rows where they are at most this
+#: fraction of a member's rows (else sorting them would cost more than it saves)
+UNIQUE_FRACTION = 0.8
 
 SHARED_SETTINGS = (
     "n_states",
@@ -74,6 +79,28 @@ def _settings(m: DeepKoopman) -> tuple:
     return (*(getattr(m, name) for name in SHARED_SETTINGS), *acts)
 
 
+def distinct_rows(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """The distinct rows of x (..., d) and the index of each row among them (x's leading
+    shape, flattened), by a hash of the rows' bits (a 1-d sort, much faster than
+    ``torch.unique(dim=0)``), checked exactly: None if two distinct rows shared a hash."""
+    rows = x.reshape(-1, x.shape[-1]).contiguous()
+    ints = {torch.float32: torch.int32, torch.float64: torch.int64}.get(rows.dtype)
+    if ints is None:
+        return None
+    bits = rows.view(ints).to(torch.int64)
+    mult = torch.tensor(0x9E3779B97F4A7C15 - 2**64, dtype=torch.int64)  # odd: wraps in int64
+    key = torch.zeros(len(rows), dtype=torch.int64)
+    for j in range(bits.shape[1]):
+        key = (key ^ bits[:, j]) * mult
+    keys, inv = torch.unique(key, return_inverse=True)
+    first = torch.full((len(keys),), len(rows), dtype=torch.int64)
+    first = first.scatter_reduce(0, inv, torch.arange(len(rows)), "amin")
+    uniq = rows[first]
+    if not torch.equal(uniq[inv], rows):  # a collision: not worth resolving
+        return None
+    return uniq, inv
+
+
 class GroupedDense(nn.Module):
     """K copies of one `nn.Sequential` dense network as batched matmuls: weights (K, in, out)."""
 
@@ -111,10 +138,13 @@ class GroupedDense(nn.Module):
 class GroupedDeepKoopman(nn.Module):
     """K additive `DeepKoopman` members (same architecture and loss settings) as one module."""
 
-    def __init__(self, members: Sequence[DeepKoopman], share_lifts: bool = True) -> None:
+    def __init__(
+        self, members: Sequence[DeepKoopman], share_lifts: bool = True, unique_rows: bool = True
+    ) -> None:
         super().__init__()
         check_groupable(members)
         self.members, self.share_lifts = list(members), share_lifts
+        self.unique_rows = unique_rows  # `_net_rows`: each distinct row through the net once
         m0 = self.members[0]
         for name in SHARED_SETTINGS:
             setattr(self, name, getattr(m0, name))
@@ -130,10 +160,30 @@ class GroupedDeepKoopman(nn.Module):
         """[x; net(x) (; 1)] for x (B, T, d) shared or (K, B, T, d) per member: (K, B, T, .)."""
         K, lead = len(self), x.shape[-3:-1]
         flat = x.reshape(-1 if x.ndim == 4 else 1, lead.numel(), x.shape[-1]).expand(K, -1, -1)
-        parts = [flat] + ([net(flat[:1] if x.ndim == 3 else flat)] if net is not None else [])
+        if net is not None:
+            parts = [flat, self._net_rows(net, flat[:1] if x.ndim == 3 else flat)]
+        else:
+            parts = [flat]
         if const:
             parts.append(torch.ones_like(flat[..., :1]))
         return torch.cat(parts, -1).reshape(K, *lead, -1)
+
+    def _net_rows(self, net: GroupedDense, rows: torch.Tensor) -> torch.Tensor:
+        """``net`` on rows (1 or K, N, d) of data: (K, N, out). With ``unique_rows``, where
+        fewer than `UNIQUE_FRACTION` of the rows (over all members) are distinct, each
+        distinct row goes through the net once and the outputs are gathered back: the same
+        values and gradients (up to summation order), fewer network evaluations. Windows
+        overlap (each state sits in up to ``horizon`` + 1 of them) and step inputs repeat
+        along a window."""
+        found = None if not self.unique_rows or rows.requires_grad else distinct_rows(rows)
+        if found is None or len(found[0]) > UNIQUE_FRACTION * rows.shape[1]:
+            return net(rows)
+        uniq, inv = found
+        out = net(uniq[None])  # (K, U, out)
+        inv = inv.reshape(rows.shape[:2])
+        if rows.shape[0] == 1:
+            return out[:, inv[0]]
+        return torch.gather(out, 1, inv[..., None].expand(-1, -1, out.shape[-1]))
 
     def psi_x(self, z: torch.Tensor) -> torch.Tensor:
         """State observables [z; phi_x(z)] per member: (K, B, T, nL)."""
@@ -144,7 +194,7 @@ class GroupedDeepKoopman(nn.Module):
         return self._lift(v, self.phi_u, self.input_constant)
 
     @staticmethod
-    def _apply(x: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    def apply_blocks(x: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
         """x (K, B, T, a) @ K^T per member (K, b, a): (K, B, T, b)."""
         k, b, t, a = x.shape
         return torch.bmm(x.reshape(k, b * t, a), K.mT).reshape(k, b, t, -1)
@@ -161,8 +211,8 @@ class GroupedDeepKoopman(nn.Module):
         """`DeepKoopman.loss`'s terms per member ((K,) each) on windows z (B, H + 1, n),
         v (B, H, m) shared by all members, or (K, B, ...) each member its own."""
         psi, pu = self.psi_x(z), self.psi_u(v)
-        drive = self._apply(pu, self.Ku)
-        pred = self._apply(psi[:, :, :-1], self.Kx) + drive
+        drive = self.apply_blocks(pu, self.Ku)
+        pred = self.apply_blocks(psi[:, :, :-1], self.Kx) + drive
         terms = {"one_step": (psi[:, :, 1:] - pred).pow(2).mean((1, 2, 3))}
         total = terms["one_step"]
         if self.multistep_weight > 0:
@@ -172,7 +222,7 @@ class GroupedDeepKoopman(nn.Module):
                 psi0, dr = psi[:, :, 0], drive[:, :, :h]
             else:  # as DeepKoopman.loss: lift z_0 and v again
                 psi0 = self.psi_x(zt[:, :, :1])[:, :, 0]
-                dr = self._apply(self.psi_u(v[..., :h, :]), self.Ku)
+                dr = self.apply_blocks(self.psi_u(v[..., :h, :]), self.Ku)
             err = self.rollout(psi0, dr) - zt[:, :, 1 : h + 1]
             terms["multistep"] = err.pow(2).mean((1, 2, 3))
             total = total + self.multistep_weight * terms["multistep"]

@@ -25,13 +25,14 @@ adapter map and objective.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
 
 from ssprog.programming.conservation import ClassSteadyStateMap
 from ssprog.programming.objectives import Array, Objective
+from ssprog.programming.sampling import Sampling, resolve_design
 from ssprog.programming.solve import Constraint, ProgramResult, solve_program
 from ssprog.programming.steady_state import AssumptionViolation, SteadyStateMap
 
@@ -255,18 +256,18 @@ def _level_constraint(member: MemberMap, objective: Objective, m: int) -> Constr
     return g
 
 
-def _grid(bounds: Sequence[tuple[float, float]], n: int) -> np.ndarray:
-    """An n^m grid over the box, corners included."""
-    axes = [np.linspace(a, b, n) for a, b in bounds]
-    return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(bounds))
-
-
 def _level_bounds(
-    ens: EnsembleSteadyStateMap, objective: Objective, bounds: Sequence, n_grid: int
+    ens: EnsembleSteadyStateMap,
+    objective: Objective,
+    bounds: Sequence,
+    n_grid: int,
+    sampling: Sampling | None = None,
 ) -> tuple[float, float]:
-    """A box for the level s: the members' losses over a grid, padded by their span."""
+    """A box for the level s: the members' losses over a grid (or ``sampling``'s Sobol
+    design), padded by their span."""
+    pts = (sampling or Sampling()).points(bounds, max(n_grid, 2))
     with torch.no_grad():
-        L = np.asarray(objective.loss(ens(torch.as_tensor(_grid(bounds, max(n_grid, 2))))))
+        L = np.asarray(objective.loss(ens(torch.as_tensor(pts))))
     L = L[np.isfinite(L)]
     if not L.size:
         raise RuntimeError(
@@ -293,14 +294,21 @@ def _solve_worst(
     margin: float | None,
     n_grid: int,
     n_best: int,
+    sampling: Sampling | None = None,
 ) -> tuple[np.ndarray, list[str], list[dict]]:
     """The epigraph program; returns u*, its active input bounds and the starts."""
     m = len(bounds)
-    s_lo, s_hi = _level_bounds(ens, objective, bounds, n_grid)
+    s_lo, s_hi = _level_bounds(ens, objective, bounds, n_grid, sampling)
     cons = [_level_constraint(mm, objective, m) for mm in ens.members]
     cons += [_on_inputs(c, m) for c in ens.constraints(margin)]
     raw = solve_program(
-        _LevelMap(m), _Level(), [*bounds, (s_lo, s_hi)], cons, n_grid=n_grid, n_best=n_best
+        _LevelMap(m),
+        _Level(),
+        [*bounds, (s_lo, s_hi)],
+        cons,
+        n_grid=n_grid,
+        n_best=n_best,
+        sampling=sampling,
     )
     if raw.u_star[m] - s_lo < 1e-6 * (s_hi - s_lo):
         raise RuntimeError(
@@ -319,11 +327,18 @@ def _solve_member(
     margin: float | None,
     n_grid: int,
     n_best: int,
+    sampling: Sampling | None = None,
 ) -> ProgramResult:
     """Member k's own `solve_program`; a failure is re-raised naming the member."""
     try:
         return solve_program(
-            mm, objective, bounds, mm.constraints(margin), n_grid=n_grid, n_best=n_best
+            mm,
+            objective,
+            bounds,
+            mm.constraints(margin),
+            n_grid=n_grid,
+            n_best=n_best,
+            sampling=sampling,
         )
     except RuntimeError as err:  # AssumptionViolation, NotConverged are RuntimeErrors
         raise type(err)(f"ensemble member {k}: {err}") from err
@@ -339,29 +354,41 @@ def solve_robust_program(
     n_grid: int = 11,
     n_best: int = 3,
     max_spectral_radius: float = 1.0,
+    sampling: Sampling | None = None,
 ) -> RobustResult:
     """The robust u* of ``objective`` over the members (``rule``: mean | lcb | worst, see the
     module doc) under every member's constraints, and each member's own u*.
 
     Every member's `check_assumptions` runs first: a refusing member raises
-    `AssumptionViolation` naming its index.
+    `AssumptionViolation` naming its index. ``sampling``: the starts' design
+    (`ssprog.programming.sampling.Sampling`, resolved at m inputs; default the grid).
     """
+    if sampling is not None:  # the epigraph program's extra level must not change the design
+        sampling = replace(sampling, design=resolve_design(sampling.design, len(bounds)))
     check_rule(rule, kappa)
     ens = as_ensemble(member_maps)
     facts = ens.check_assumptions(max_spectral_radius)
     robust = RobustObjective(objective, rule, kappa)
     if rule == "worst":
-        u_star, active, starts = _solve_worst(ens, objective, bounds, margin, n_grid, n_best)
+        u_star, active, starts = _solve_worst(
+            ens, objective, bounds, margin, n_grid, n_best, sampling
+        )
     else:
         raw = solve_program(
-            ens, robust, bounds, ens.constraints(margin), n_grid=n_grid, n_best=n_best
+            ens,
+            robust,
+            bounds,
+            ens.constraints(margin),
+            n_grid=n_grid,
+            n_best=n_best,
+            sampling=sampling,
         )
         u_star, active, starts = raw.u_star, raw.active_bounds, raw.starts
     member_x = ens.numpy(u_star)
     value = float(robust.value(member_x))
     program = ProgramResult(u_star, member_x, value, active, starts)
     own = [
-        _solve_member(k, mm, objective, bounds, margin, n_grid, n_best)
+        _solve_member(k, mm, objective, bounds, margin, n_grid, n_best, sampling)
         for k, mm in enumerate(ens.members)
     ]
     return RobustResult(

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import itertools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -11,6 +10,7 @@ import torch
 from scipy.optimize import minimize
 
 from ssprog.programming.objectives import Objective
+from ssprog.programming.sampling import Sampling, grid_points, resolve_design
 from ssprog.programming.steady_state import AssumptionViolation
 
 SteadyState = Callable[[torch.Tensor], torch.Tensor]
@@ -50,17 +50,19 @@ def start_points(
     n_best: int = 3,
     corners: bool = True,
     centre: bool = True,
+    sampling: Sampling | None = None,
 ) -> np.ndarray:
-    """Box corners, the centre and the ``n_best`` best points of an ``n_grid``^m grid."""
+    """Box corners, the centre and the ``n_best`` best points of an ``n_grid``^m grid (or of
+    the Sobol design of ``sampling``, `ssprog.programming.sampling.Sampling`)."""
     lo, hi = np.array(bounds, float).T
     pts = []
     if corners and len(lo) <= 10:
-        pts += [np.array(c) for c in itertools.product(*zip(lo, hi, strict=True))]
+        pts += list(grid_points(list(zip(lo, hi, strict=True)), 2))
     if centre:
         pts.append((lo + hi) / 2)
-    if n_grid > 1 and n_best > 0:
-        axes = [np.linspace(a, b, n_grid) for a, b in zip(lo, hi, strict=True)]
-        grid = np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, len(lo))
+    sobol = sampling is not None and resolve_design(sampling.design, len(lo)) == "sobol"
+    if (n_grid > 1 or sobol) and n_best > 0:
+        grid = (sampling or Sampling()).points(bounds, n_grid)
         losses = np.nan_to_num(loss_of_batch(grid), nan=np.inf)
         pts += list(grid[np.argsort(losses)[:n_best]])
     return np.unique(np.round(np.array(pts), 12), axis=0)
@@ -77,11 +79,14 @@ def solve_program(
     centre: bool = True,
     maxiter: int = 200,
     ftol: float = 1e-12,
+    sampling: Sampling | None = None,
 ) -> ProgramResult:
     """Minimise ``objective.loss(steady_state(u))`` over the box with SLSQP from several starts.
 
     ``constraints`` are g(u) >= 0 functions (torch, float64), passed to SLSQP with exact
-    Jacobians.
+    Jacobians. The starts are the box's corners, its centre and the ``n_best`` best points of
+    the ``n_grid``^m grid or, with ``sampling`` (`ssprog.programming.sampling.Sampling`), of
+    its Sobol design where it resolves to one (`start_points`).
     """
     lo, hi = np.array(bounds, float).T
 
@@ -97,7 +102,7 @@ def solve_program(
         return vals
 
     cons = _constraint_dicts(constraints)
-    starts = start_points(bounds, batch_loss, n_grid, n_best, corners, centre)
+    starts = start_points(bounds, batch_loss, n_grid, n_best, corners, centre, sampling)
     records = [_solve_from(u0, loss, lo, hi, constraints, cons, maxiter, ftol) for u0 in starts]
     best = _best_start(records, constraints)
     u_star = np.array(best["u"])

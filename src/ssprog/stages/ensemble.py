@@ -4,22 +4,35 @@ their predicted interval on the true system, and how far u* can be trusted."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 import torch
 
 from ssprog.evaluation import outside_input_hull
+from ssprog.models.contract import TrainingSetup
+from ssprog.models.deepdmd import DeepKoopman
+from ssprog.models.ensemble import check_groupable
 from ssprog.models.koopman import KoopmanModel
 from ssprog.programming.objectives import Objective
 from ssprog.programming.robust import EnsembleSteadyStateMap, RobustResult, solve_robust_program
 from ssprog.programming.solve import ProgramResult
+from ssprog.programming.spec import ProgramSpec, solve_robust_spec
 from ssprog.stages.data import PreparedData
 from ssprog.stages.evaluate import Evaluation, evaluate_model
-from ssprog.stages.program import MetricsHook, Programmed, ProgramSettings, steady_state_map
+from ssprog.stages.fit import Fitted
+from ssprog.stages.program import (
+    MetricsHook,
+    Programmed,
+    ProgramSettings,
+    spec_facts,
+    steady_state_map,
+)
 from ssprog.stages.verify import Verified, VerifySettings
 from ssprog.systems.base import System
+from ssprog.training.ensemble import EpochHook, fit_grouped
 from ssprog.verification import NoSteadyState, TrueOptimum, steady_state_or_raise
 
 #: a member's own u* counts as agreeing within this fraction of the input box's diagonal
@@ -32,6 +45,58 @@ def bootstrap(data: PreparedData, seed: int) -> PreparedData:
     rng = np.random.default_rng(seed)
     idx = rng.integers(0, data.train.n_trajectories, data.train.n_trajectories)
     return replace(data, train=data.train.subset(idx))
+
+
+def why_not_batched(estimator: object) -> str | None:
+    """Why an ensemble of ``estimator``'s kind cannot train as one grouped model (None: it
+    can): only additive deepDMD without fixed dictionaries, ``conserve`` or ``rest_weight``."""
+    if not isinstance(estimator, DeepKoopman):
+        return f"{type(estimator).__name__} is not deepDMD"
+    try:
+        check_groupable([estimator])
+    except ValueError as err:
+        return str(err).split(": ", 1)[-1]
+    return None
+
+
+def fit_batched(
+    estimators: Sequence[DeepKoopman],
+    datas: Sequence[PreparedData],
+    system: System,
+    setup: TrainingSetup,
+    seeds: Sequence[int],
+    ckpt_dirs: Sequence[Path] | None = None,
+    on_metrics: Sequence[Callable[[dict[str, float]], None] | None] = (),
+    on_epoch: EpochHook | None = None,
+) -> list[Fitted]:
+    """The fit stage of K deepDMD members at once: each ``prepare``d on its own data (facts to
+    ``on_metrics[k]``), trained as one grouped model (`ssprog.training.ensemble.fit_grouped`,
+    member k on ``datas[k].train`` with batches from ``seeds[k]``), each its own
+    `KoopmanModel`. The members share the validation data and scalers (``datas[0]``'s)."""
+    d0 = datas[0]
+    for k, (est, data) in enumerate(zip(estimators, datas, strict=True)):
+        facts = est.prepare(data.train, data.x_scaler, data.u_scaler, system)
+        hook = on_metrics[k] if k < len(on_metrics) else None
+        if facts and hook is not None:
+            hook(facts)
+    infos = fit_grouped(
+        estimators,
+        [d.train for d in datas],
+        d0.val,
+        d0.x_scaler,
+        d0.u_scaler,
+        setup.optimizer,
+        setup.scheduler,
+        setup.trainer,
+        setup.batch_size,
+        seeds,
+        ckpt_dirs,
+        on_epoch,
+    )
+    return [
+        Fitted(est, est.to_koopman(d0.x_scaler, d0.u_scaler), info)
+        for est, info in zip(estimators, infos, strict=True)
+    ]
 
 
 @dataclass
@@ -73,12 +138,14 @@ def program_ensemble(
     kappa: float,
     train_U: np.ndarray | None = None,
     on_metrics: MetricsHook | None = None,
+    spec: ProgramSpec | None = None,
 ) -> Programmed:
     """The robust u* over the members (``rule``: mean | lcb | worst; every member's
-    Assumption 2 and stability constraints) and every member's own u*."""
+    Assumption 2 and stability constraints) and every member's own u*. ``spec``: state
+    bounds that every member's predicted steady state must satisfy, the input cost, fixed
+    inputs (`ssprog.programming.spec.solve_robust_spec`)."""
     ens = EnsembleSteadyStateMap([steady_state_map(m, system, settings) for m in models])
-    robust = solve_robust_program(
-        ens,
+    args = (
         objective,
         system.input_bounds,
         rule,
@@ -88,6 +155,10 @@ def program_ensemble(
         settings.n_best,
         settings.max_spectral_radius,
     )
+    if spec is None:
+        robust = solve_robust_program(ens, *args, sampling=settings.sampling)
+    else:
+        robust = solve_robust_spec(ens.members, *args, sampling=settings.sampling, spec=spec)
     facts = robust.assumption_facts[0]
     if on_metrics is not None:
         on_metrics({f"Kx_{k}": v for k, v in facts.items()})
@@ -99,6 +170,8 @@ def program_ensemble(
         "relift_gap": max(mm.relift_gap(torch.as_tensor(p.u_star)) for mm in ens.members),
         **ensemble_facts(robust, system, objective),
     }
+    if spec is not None:
+        solution.update(spec_facts(spec, objective, robust.member_x, p.u_star))
     if train_U is not None:
         solution["u_star_outside_training_hull"] = float(
             outside_input_hull(train_U, p.u_star[None, None])[0]

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import logging
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -15,6 +15,8 @@ import numpy as np
 
 from ssprog.equilibria import max_real_eigenvalues
 from ssprog.programming.objectives import Objective
+from ssprog.programming.sampling import resolve_design
+from ssprog.programming.spec import ProgramSpec
 from ssprog.simulate import SteadyStateResult
 from ssprog.stages.program import Programmed
 from ssprog.systems.base import System
@@ -47,11 +49,41 @@ class VerifySettings:
     n_refine: int
     n_random: int
     n_initial_states: int
+    # the true optimum's search design (`ssprog.verification.true_optimum`); the defaults are
+    # the grid of old, the config's default is auto
+    design: str = "grid"
+    n_sobol: int = 2048
+    seed: int = 0
 
     @classmethod
     def from_mapping(cls, verify: Mapping[str, Any]) -> VerifySettings:
         """The settings among the keys of a ``program.verify`` mapping."""
-        return cls(**{k: verify[k] for k in cls.__dataclass_fields__})
+        return cls(**{k: verify[k] for k in cls.__dataclass_fields__ if k in verify})
+
+    def search(self) -> dict[str, Any]:
+        """The keyword arguments of `ssprog.verification.true_optimum` that shape its search."""
+        return {
+            "n_grid": self.true_grid,
+            "n_refine": self.n_refine,
+            "tol": self.tol,
+            "max_time": self.max_time,
+            "design": self.design,
+            "n_sobol": self.n_sobol,
+            "seed": self.seed,
+        }
+
+    def describe_search(self, m: int) -> str:
+        """The true optimum's search in words, for the log."""
+        if resolve_design(self.design, m) == "sobol":
+            return (
+                f"{self.n_sobol} scrambled Sobol points (seed {self.seed}), SLSQP with "
+                f"implicit-function gradients from its {self.n_refine} best"
+            )
+        grid = " x ".join([str(self.true_grid)] * m)
+        return (
+            f"a {grid} grid ({self.true_grid**m} true steady states), refined from its "
+            f"{self.n_refine} best points"
+        )
 
 
 @dataclass
@@ -73,6 +105,7 @@ class Verified:
     max_real_eig: float = float("nan")  # at x_true, on the conservation class if any
     probe: Multistability | None = None
     steady_states: list[dict[str, Any]] | None = None  # every stable one found at u*
+    spec: dict[str, Any] | None = None  # constraints / input cost at u* on the true system
 
     def random_inputs(self) -> list[dict[str, Any]]:
         """Predicted against true steady state at each random input (``programming.json``)."""
@@ -133,12 +166,15 @@ def verify_u_star(
     optimum: OptimumSource,
     settings: VerifySettings,
     seed: int,
+    spec: ProgramSpec | None = None,
 ) -> Verified:
     """Simulate the true system at u* from ``system.x0`` (raises `NoSteadyState` when it does
     not settle; status ``unstable``, no regret, where it stops at an equilibrium that does not
     attract), compare with the true optimum, check the model at ``settings.n_random`` random
     inputs (drawn with ``seed + 1``) and probe u* from ``settings.n_initial_states`` initial
-    states (drawn with ``seed + 2``; status ``multistable`` where they settle apart)."""
+    states (drawn with ``seed + 2``; status ``multistable`` where they settle apart). With a
+    ``spec`` the regret is of the net objective (J less the input cost) and each state
+    bound's slack on the true steady state at u* is reported (`spec_report`)."""
     s, x0, u_star = settings, system.x0, programmed.u_star
     u_text = np.round(u_star, 4).tolist()
     log.info("verify: true system at u* = %s (up to %g time units)", u_text, s.max_time)
@@ -149,13 +185,9 @@ def verify_u_star(
     except UnstableSteadyState as err:
         x_true, eig, status = err.x, err.max_real_eig, UNSTABLE
         log.warning("verify: %s; no regret is reported", err)
-    n = s.true_grid**system.n_inputs
     log.info(
-        "verify: true optimum over a %s grid (%d true steady states), refined from its %d "
-        "best points (unless this process has it already)",
-        " x ".join([str(s.true_grid)] * system.n_inputs),
-        n,
-        s.n_refine,
+        "verify: true optimum over %s (unless this process has it already)",
+        s.describe_search(system.n_inputs),
     )
     t0 = time.perf_counter()
     opt, cached = optimum()
@@ -178,6 +210,10 @@ def verify_u_star(
     x_pred = programmed.result.x_pred
     ss_err = float(np.linalg.norm(x_pred - x_true) / max(np.linalg.norm(x_true), 1e-12))
     regret = objective.regret(opt.value, j_star) if status == OK else float("nan")
+    report = None
+    if spec is not None:
+        report = spec_report(spec, objective, programmed, x_true, opt, system.input_names)
+        regret = report["net_regret"] if status == OK else float("nan")
     probe, states = None, None
     if s.n_initial_states > 0:
         probe = _probe(system, u_star, x_true, status == OK, opt, rand.x[ok], s, seed + 2)
@@ -215,7 +251,46 @@ def verify_u_star(
         eig,
         probe,
         states,
+        report,
     )
+
+
+def spec_report(
+    spec: ProgramSpec,
+    objective: Objective,
+    programmed: Programmed,
+    x_true: np.ndarray,
+    opt: TrueOptimum,
+    input_names: Sequence[str],
+) -> dict[str, Any]:
+    """The spec on the true system: each state bound at u* (predicted and true value, true
+    slack, satisfied), the input cost, and the net objective at u* and at the true optimum
+    with its regret (the job's regret when a spec is set). Satisfied means a slack >= 0 on the
+    true steady state: no tolerance."""
+    u_star, x_pred = programmed.u_star, np.asarray(programmed.result.x_pred, float)
+    slack_true, slack_opt = spec.slacks(x_true), spec.slacks(opt.x)
+    rows = [
+        {
+            "constraint": b.describe(),
+            "true": float(x_true[b.index]),
+            "slack_predicted": float(np.min(b.slack(x_pred))),  # ensembles: tightest member
+            "slack_true": float(slack_true[k]),
+            "satisfied": bool(slack_true[k] >= 0),
+            "slack_at_true_optimum": float(slack_opt[k]),
+        }
+        for k, b in enumerate(spec.bounds)
+    ]
+    net_star = float(spec.net_value(objective, x_true, u_star))
+    net_opt = float(spec.net_value(objective, opt.x, opt.u))
+    return {
+        **spec.describe(input_names),
+        "constraints_at_u_star": rows,
+        "constraints_satisfied": all(r["satisfied"] for r in rows),
+        "input_cost_at_u_star": float(spec.cost(u_star)),
+        "net_objective_at_u_star": net_star,
+        "net_true_optimum": net_opt,
+        "net_regret": objective.regret(net_opt, net_star),
+    }
 
 
 def _probe(

@@ -7,8 +7,11 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+#: ``system.steady_state`` choices: how the verification finds true steady states
+STEADY_STATE_METHODS = ("simulate", "root")
 #: ``system.integrator`` choices: fixed-step RK4, or scipy's implicit BDF / Radau (stiff systems)
-INTEGRATORS = ("rk4", "bdf", "radau")
+#: (``cvode``: libroadrunner, SBML systems only: `ssprog.systems.sbml.SBMLSystem`)
+INTEGRATORS = ("rk4", "bdf", "radau", "cvode")
 
 
 class System(ABC):
@@ -21,7 +24,11 @@ class System(ABC):
     (a system of signed states sets it False); ``state_bounds``: optional plausible
     [low, high] per state (None on either side: unbounded). ``integrator``: how the data
     generators simulate it, one of `INTEGRATORS` (``rk4``: fixed steps, the default; ``bdf`` /
-    ``radau``: scipy's adaptive implicit methods, for stiff systems).
+    ``radau``: scipy's adaptive implicit methods, for stiff systems). ``steady_state``: how the
+    verification finds true steady states, one of `STEADY_STATE_METHODS` (``simulate``: RK4
+    until the state stops moving; ``root``: ``settle_time`` time units of simulation with the
+    integrator, then batched Newton on f(x, u) = 0, accepted where the root attracts and the
+    trajectory heads to it, the rest simulated as before).
     """
 
     name: str = "system"
@@ -33,6 +40,11 @@ class System(ABC):
     time_unit: str = "a.u."
     state_descriptions: tuple[str, ...] = ()
     nonnegative: bool = True
+    #: how the data generators draw input values in the box: ``linear`` or ``log`` (uniform in
+    #: log u, for inducers spanning decades; `ssprog.systems.sbml.SBMLSystem` sets it)
+    input_scale: str = "linear"
+    #: whether ``integrator="cvode"`` is available (a ``simulate_cvode`` method)
+    supports_cvode: bool = False
 
     def __init__(
         self,
@@ -44,6 +56,8 @@ class System(ABC):
         max_step: float | None = None,
         state_bounds: Sequence[Sequence[float | None]] | None = None,
         integrator: str = "rk4",
+        steady_state: str = "simulate",
+        settle_time: float | None = None,
     ) -> None:
         given = dict(params or {})
         unknown = sorted(set(given) - set(self.default_params))
@@ -81,7 +95,21 @@ class System(ABC):
             raise ValueError(
                 f"system.integrator: must be one of {list(INTEGRATORS)}, got {integrator!r}"
             )
+        if integrator == "cvode" and not self.supports_cvode:
+            raise ValueError(
+                "system.integrator: cvode (libroadrunner) needs an SBML system (system=sbml); "
+                f"'{self.name}' supports {', '.join(INTEGRATORS[:-1])}"
+            )
         self.integrator = integrator
+        if steady_state not in STEADY_STATE_METHODS:
+            raise ValueError(
+                f"system.steady_state: must be one of {list(STEADY_STATE_METHODS)}, "
+                f"got {steady_state!r}"
+            )
+        self.steady_state = steady_state
+        if settle_time is not None and not settle_time >= 0:
+            raise ValueError(f"system.settle_time: must be >= 0 or null, got {settle_time}")
+        self.settle_time = 10 * self.dt if settle_time is None else float(settle_time)
 
     @property
     def n_states(self) -> int:
@@ -107,12 +135,14 @@ class System(ABC):
         differences in one batched `rhs` call (subclasses may give it analytically)."""
         x = np.asarray(x, float)
         u = np.broadcast_to(np.asarray(u, float), (*x.shape[:-1], self.n_inputs))
-        n = self.n_states
-        h = np.cbrt(np.finfo(float).eps) * np.maximum(1.0, np.abs(x))  # (..., n)
-        step = h[None] * np.eye(n).reshape(n, *([1] * (x.ndim - 1)), n)  # (n, ..., n)
-        f = self.rhs(np.concatenate([x + step, x - step]), np.concatenate([u[None]] * (2 * n)))
-        d = (f[:n] - f[n:]) / (2 * np.moveaxis(h, -1, 0)[..., None])  # (n: column j, ..., n: i)
-        return np.moveaxis(d, 0, -1)
+        return _central_differences(lambda xs, k: self.rhs(xs, np.concatenate([u[None]] * k)), x)
+
+    def input_jacobian(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """df/du (..., n, m) at states ``x`` (..., n) and inputs ``u`` (..., m), by central
+        differences in one batched `rhs` call (subclasses may give it analytically)."""
+        u = np.asarray(u, float)
+        x = np.broadcast_to(np.asarray(x, float), (*u.shape[:-1], self.n_states))
+        return _central_differences(lambda us, k: self.rhs(np.concatenate([x[None]] * k), us), u)
 
     def state_index(self, target: str | int) -> int:
         """Index of a state given by name (``"x3"``) or integer index; errors name the target."""
@@ -171,6 +201,17 @@ class System(ABC):
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(n={self.n_states}, m={self.n_inputs}, dt={self.dt})"
+
+
+def _central_differences(f, z: np.ndarray) -> np.ndarray:
+    """d f / d z (..., n_out, k) of ``f(zs, 2k)`` (f at the 2k stacked points ``zs`` (2k, ..., k):
+    z plus, then minus, a step along each coordinate), with steps cbrt(eps) max(1, |z|)."""
+    k = z.shape[-1]
+    h = np.cbrt(np.finfo(float).eps) * np.maximum(1.0, np.abs(z))  # (..., k)
+    step = h[None] * np.eye(k).reshape(k, *([1] * (z.ndim - 1)), k)  # (k, ..., k)
+    f_at = f(np.concatenate([z + step, z - step]), 2 * k)
+    d = (f_at[:k] - f_at[k:]) / (2 * np.moveaxis(h, -1, 0)[..., None])  # (k: column j, ..., i)
+    return np.moveaxis(d, 0, -1)
 
 
 def _state_bounds(bounds: Sequence[Sequence[float | None]] | None, n: int) -> np.ndarray | None:

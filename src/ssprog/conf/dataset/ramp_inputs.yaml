@@ -21,3 +21,8 @@ generator:
 n_val: 8
 n_test: 16
 batch_size: 256
+# Gaussian measurement noise on the training / validation states (the test trajectories stay
+# noise-free: the test error is against the noise-free truth); seeded by the job seed.
+# relative: std noise * each state's std over the dataset | absolute: std noise (state units)
+noise: 0.0
+noise_kind: relative

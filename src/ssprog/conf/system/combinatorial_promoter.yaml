@@ -42,3 +42,8 @@ state_bounds: null
 # how the data generators simulate: rk4 (fixed steps of at most max_step) | bdf | radau
 # (scipy's adaptive implicit methods, for stiff systems; see benchmarks/README.md)
 integrator: rk4
+# how the verification finds true steady states: simulate (RK4 until at rest) | root
+# (settle_time of simulation with the integrator, then Newton on f(x, u) = 0, taken where the
+# root attracts and the trajectory heads to it; see benchmarks/README.md); settle_time null: 10 dt
+steady_state: root
+settle_time: null
