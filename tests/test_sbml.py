@@ -5,6 +5,7 @@ switch written in Antimony, and a whole job on the shipped IFFL file."""
 
 from __future__ import annotations
 
+import json
 import pickle
 from pathlib import Path
 
@@ -207,12 +208,20 @@ def test_a_bistable_switch_in_antimony_is_reported_multistable_where_it_is(tmp_p
 @pytest.mark.slow
 def test_a_job_on_the_sbml_iffl_file_runs_end_to_end(store):
     """``system=sbml`` (its default: the shipped IFFL file) as a whole job: FINISHED, verified,
-    with the data simulated from the translated rhs."""
+    with the data simulated from the translated rhs and ``system.outputs`` (a species and a
+    reaction rate) reported at u* in ``programming.json``."""
     cfg = compose_config(["experiment=tiny", "model=dmdc", f"tracking.tracking_uri={store}"])
-    cfg.system = compose_config(["system=sbml"]).system
+    cfg.system = compose_config(["system=sbml", "system.outputs=[x3,P3]"]).system
     run_job(cfg)
     client = mlflow.MlflowClient(store)
     (run,) = client.search_runs([client.get_experiment_by_name("ssprog").experiment_id])
     assert run.info.status == "FINISHED" and run.data.tags["program_status"] == "ok"
     assert "ssprog.systems.sbml.SBMLSystem" in run.data.params.values()  # the system group
     assert np.isfinite(run.data.metrics["regret"]) and run.data.metrics["regret"] >= 0
+    report = client.download_artifacts(run.info.run_id, "programming.json")
+    out = json.loads(Path(report).read_text())["outputs"]
+    x3 = json.loads(Path(report).read_text())["true_steady_state_at_u_star"][3]
+    assert out["names"] == ["x3", "P3"] and out["true_at_u_star"]["x3"] == pytest.approx(x3)
+    # at the true steady state x3's production rate P3 equals its decay delta3 * x3 = x3
+    assert out["true_at_u_star"]["P3"] == pytest.approx(x3, rel=1e-6)
+    assert run.data.metrics["true_P3_at_u_star"] == pytest.approx(out["true_at_u_star"]["P3"])

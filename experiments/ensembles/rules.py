@@ -2,10 +2,11 @@
 verify every u* on the true ODE: which rule would have chosen well, seed by seed.
 
     python experiments/ensembles/rules.py --tracking-uri sqlite:////tmp/ens/mlflow.db
-        [--parent-name lcb-K5] [--rules mean lcb:1 lcb:2 worst] [--out DIR]
+        [--parent-name lcb-K5] [--all-parents] [--rules mean lcb:1 lcb:2 worst] [--out DIR]
 
 Reads the children of the latest parent run of that name in experiment ``ensembles``
-(written by ``run.py``); prints and writes ``rules.csv`` / ``rules.md``.
+(written by ``run.py``; ``--all-parents``: of every such parent, e.g. one ``run.py`` per seed);
+prints and writes ``rules.csv`` / ``rules.md``.
 """
 
 from __future__ import annotations
@@ -24,14 +25,19 @@ from ssprog.stages.program import ProgramSettings
 from ssprog.stages.verify import VerifySettings
 
 
-def children(uri: str, parent_name: str) -> list[mlflow.entities.Run]:
-    """The finished children (with a regret) of the latest parent run ``parent_name``."""
+def children(uri: str, parent_name: str, every: bool = False) -> list[mlflow.entities.Run]:
+    """The finished children (with a regret) of the latest parent run ``parent_name`` (of
+    every parent of that name with ``every``)."""
     client = mlflow.MlflowClient(uri)
     exp = client.get_experiment_by_name("ensembles").experiment_id
-    (parent, *_) = client.search_runs(
+    parents = client.search_runs(
         [exp], f"tags.mlflow.runName = '{parent_name}'", order_by=["attributes.start_time DESC"]
     )
-    runs = client.search_runs([exp], f"tags.mlflow.parentRunId = '{parent.info.run_id}'")
+    runs = [
+        r
+        for p in (parents if every else parents[:1])
+        for r in client.search_runs([exp], f"tags.mlflow.parentRunId = '{p.info.run_id}'")
+    ]
     return [r for r in runs if r.info.status == "FINISHED" and "regret" in r.data.metrics]
 
 
@@ -49,11 +55,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tracking-uri", required=True)
     ap.add_argument("--parent-name", default="lcb-K5")
+    ap.add_argument("--all-parents", action="store_true")
     ap.add_argument("--rules", nargs="+", default=["mean", "lcb:1", "lcb:2", "worst"])
     ap.add_argument("--out", default="ensembles_out")
     args = ap.parse_args()
     rows = []
-    for run in children(args.tracking_uri, args.parent_name):
+    for run in children(args.tracking_uri, args.parent_name, args.all_parents):
         seed = int(run.data.params["seed"])
         cfg = compose_job([f"seed={seed}", f"model.ensemble={run.data.params['model.ensemble']}"])
         v = validate(cfg)

@@ -40,7 +40,7 @@ from ssprog.stages.evaluate import Evaluation, evaluate_model
 from ssprog.stages.fit import Fitted, fit_model
 from ssprog.stages.program import Programmed, ProgramSettings, program_model
 from ssprog.stages.sweep_input import sweep_input
-from ssprog.stages.verify import Verified, VerifySettings, check_premise
+from ssprog.stages.verify import Verified, VerifySettings, check_premise, output_report
 from ssprog.systems.base import System
 from ssprog.tracking import (
     ensure_experiment,
@@ -150,7 +150,10 @@ def _run_stages(
     t3 = time.perf_counter()
     verified = _verify(cfg, v, programmed, vs, rec)
     times["time_verify_s"] = time.perf_counter() - t3
-    rec.programming(objective, system.x0, programmed, verified)
+    outputs = output_report(system, programmed, verified)
+    rec.programming(objective, system.x0, programmed, verified, outputs=outputs)
+    if outputs:  # the reported outputs on the true system at u*, as metrics too
+        rec.metrics({f"true_{k}_at_u_star": v for k, v in outputs["true_at_u_star"].items()})
     rec.verified(verified, programmed, {**times, "time_total_s": time.perf_counter() - t0})
     trust = _trust(cfg, v, programmed, verified, vs, rec)
     rec.figures(

@@ -39,9 +39,11 @@ def programming_report(
     status: str | None = None,
     reason: str | None = None,
     premise: bool = False,
+    outputs: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
     """``programming.json``: the target, the status and what the program and the verification
-    found (``premise``: the true system did not settle before any training)."""
+    found (``premise``: the true system did not settle before any training; ``outputs``: the
+    system's reported outputs at u*, `output_report`)."""
     if premise:
         return {"target": objective.describe(), "status": status, "reason": reason}
     out: dict[str, Any] = {
@@ -82,6 +84,8 @@ def programming_report(
         )
         if v.spec is not None:  # constraints / input cost on the true system at u*
             out["spec"] = v.spec
+    if outputs:
+        out["outputs"] = dict(outputs)
     if reason is not None:
         out["reason"] = reason
     return out

@@ -255,6 +255,22 @@ def verify_u_star(
     )
 
 
+def output_report(system: System, programmed: Programmed, verified: Verified) -> dict | None:
+    """The system's reported outputs (``system.outputs``, e.g. an SBML model's assignment-rule
+    ids) at u*: from the model's predicted and from the true steady state; None without any."""
+    names = tuple(getattr(system, "output_names", ()))
+    if not names:
+        return None
+    u = programmed.u_star
+    pred = system.output_values(programmed.result.x_pred, u)
+    true = system.output_values(verified.x_true, u)
+    return {
+        "names": list(names),
+        "predicted_at_u_star": dict(zip(names, map(float, pred), strict=True)),
+        "true_at_u_star": dict(zip(names, map(float, true), strict=True)),
+    }
+
+
 def spec_report(
     spec: ProgramSpec,
     objective: Objective,
