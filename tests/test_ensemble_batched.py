@@ -216,7 +216,8 @@ def test_batched_fit_is_deterministic_and_names_a_diverged_member(tiny):
 
 def test_which_ensembles_train_batched(tiny):
     assert why_not_batched(tiny[1].estimator) is None
-    assert "model.mixed" in why_not_batched(DeepKoopman(5, 2, mixed="sep_ux"))
+    assert why_not_batched(DeepKoopman(5, 2, mixed="sep_ux")) is None
+    assert "model.mixed=full" in why_not_batched(DeepKoopman(5, 2, mixed="full"))
     assert "model.conserve" in why_not_batched(DeepKoopman(5, 2, conserve=True))
     assert "not deepDMD" in why_not_batched(DMDc(5, 2))
     with pytest.raises(ConfigError, match="^model.ensemble_training: must be batched or"):

@@ -18,7 +18,11 @@ def members(k: int = 3, **kw) -> list[DeepKoopman]:
     out = []
     for i in range(k):
         torch.manual_seed(i)
-        out.append(DeepKoopman(2, 1, **{**SMALL, **kw}).double())
+        net = DeepKoopman(2, 1, **{**SMALL, **kw}).double()
+        if net.Kxu is not None:  # sep_ux starts at K_xu = 0: give the mixed term a value
+            with torch.no_grad():
+                net.Kxu.normal_(0.0, 0.3)
+        out.append(net)
     return out
 
 
@@ -34,6 +38,14 @@ OPTIONS = [
     {"stability_weight": 2.0, "stability_radius": 0.5, "stability_penalty": "linear"},
     {"depth": 0, "n_lift_u": 0, "input_constant": False, "multistep_weight": 0.0},
     {"activation": "tanh", "n_lift_x": 0},
+    {"mixed": "sep_ux", "stability_radius": 0.5},  # the smooth bound on A(u), auto weight
+    {"mixed": "sep_ux", "mixed_inputs": 2, "stability_weight": 0.0, "lambda1": 0.1},
+    {
+        "mixed": "sep_ux",
+        "stability_weight": 3.0,
+        "stability_radius": 0.3,
+        "stability_penalty": "linear",
+    },
 ]
 
 
@@ -55,13 +67,16 @@ def test_grouped_terms_and_gradients_are_each_members_own(kw, share_lifts):
     for k, net in enumerate(nets):
         torch.testing.assert_close(grouped.Kx.grad[k], net.Kx.grad, rtol=1e-10, atol=1e-12)
         torch.testing.assert_close(grouped.Ku.grad[k], net.Ku.grad, rtol=1e-10, atol=1e-12)
+        if net.Kxu is not None:
+            torch.testing.assert_close(grouped.Kxu.grad[k], net.Kxu.grad, rtol=1e-10, atol=1e-12)
         if net.phi_u is not None:
             got = grouped.phi_u.weight[0].grad[k].mT
             torch.testing.assert_close(got, net.phi_u[0].weight.grad, rtol=1e-10, atol=1e-12)
 
 
-def test_per_member_windows():
-    nets = members()
+@pytest.mark.parametrize("kw", [{}, {"mixed": "sep_ux", "stability_radius": 0.5}])
+def test_per_member_windows(kw):
+    nets = members(**kw)
     grouped = GroupedDeepKoopman(copy.deepcopy(nets))
     data = [windows(seed=s) for s in range(3)]
     z, v = torch.stack([d[0] for d in data]), torch.stack([d[1] for d in data])
@@ -69,9 +84,10 @@ def test_per_member_windows():
     torch.testing.assert_close(grouped.losses(z, v), own, rtol=1e-12, atol=0)
 
 
-def test_grouped_epochs_equal_sequential_adam_fits():
+@pytest.mark.parametrize("kw", [{}, {"mixed": "sep_ux", "stability_radius": 0.5}])
+def test_grouped_epochs_equal_sequential_adam_fits(kw):
     """Adam is elementwise: one Adam on the grouped weights is K separate Adams."""
-    nets = members()
+    nets = members(**kw)
     grouped = GroupedDeepKoopman(copy.deepcopy(nets))
     z, v = windows(b=24)
     batches = list(torch.randperm(24, generator=torch.Generator().manual_seed(1)).split(8))
@@ -99,7 +115,9 @@ def test_grouped_epochs_equal_sequential_adam_fits():
 
 def test_ungroupable_members_are_refused_naming_member_and_option():
     nets = members(2)
-    with pytest.raises(ValueError, match="member 1: .*model.mixed"):
+    with pytest.raises(ValueError, match="member 1: .*model.mixed=full"):
+        GroupedDeepKoopman([nets[0], DeepKoopman(2, 1, mixed="full", **SMALL).double()])
+    with pytest.raises(ValueError, match="member 1: its architecture or loss differs"):
         GroupedDeepKoopman([nets[0], DeepKoopman(2, 1, mixed="sep_ux", **SMALL).double()])
     with pytest.raises(ValueError, match="member 1: its architecture or loss differs"):
         GroupedDeepKoopman([nets[0], DeepKoopman(2, 1, **{**SMALL, "width": 9}).double()])

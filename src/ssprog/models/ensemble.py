@@ -9,8 +9,10 @@ loss has as gradient on member k's slice exactly member k's own gradient, and Ad
 reuses the one-step term's lifts psi_x(z_0), psi_u(v) instead of recomputing them (the same
 values; ``share_lifts=False`` recomputes them, as `DeepKoopman.loss` does).
 
-Only the additive form is grouped (``mixed='none'``, no fixed dictionaries, no ``conserve``,
-no ``rest_weight``); ``stability_weight``, ``lambda1``, ``lambda2`` are. The job trains
+The additive and the bilinear form are grouped (``mixed='none'`` or ``'sep_ux'``: K_xu
+(K, nL, k nL) and A(u) = Kx + sum_j u_j K_j per member; no fixed dictionaries, no ``conserve``,
+no ``rest_weight``); ``stability_weight`` (sep_ux: the smooth bound on A(u) at the batch's
+inputs and box corners), ``lambda1``, ``lambda2`` are. The job trains
 ensembles with it (`ssprog.training.ensemble.fit_grouped`, ``model.ensemble_training``).
 Measured on the default IFFL job against K sequential fits and against `torch.func.vmap` over
 stacked parameters in ``benchmarks/ensemble_training.py``.
@@ -24,7 +26,11 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from ssprog.models.deepdmd import DeepKoopman
+from ssprog.models.deepdmd import DeepKoopman, input_box, spectral_bound
+from ssprog.models.koopman import mixed_features
+
+#: the mixed forms `GroupedDeepKoopman` takes
+GROUPED_FORMS = ("none", "sep_ux")
 
 #: `GroupedDeepKoopman._net_rows` lifts only the distinct rows where they are at most this
 #: fraction of a member's rows (else sorting them would cost more than it saves)
@@ -40,6 +46,8 @@ SHARED_SETTINGS = (
     "stability_weight",
     "stability_radius",
     "stability_penalty",
+    "mixed",
+    "mixed_inputs",
 )
 
 
@@ -51,7 +59,7 @@ def check_groupable(members: Sequence[DeepKoopman]) -> None:
         bad = [
             name
             for name, off in (
-                ("model.mixed", m.mixed == "none"),
+                (f"model.mixed={m.mixed}", m.mixed in GROUPED_FORMS),
                 ("model.conserve", not m.conserve),
                 ("model.rest_weight", m.rest_weight == 0),
                 ("model.x_observables", not len(m.dictionary.parts)),
@@ -61,8 +69,8 @@ def check_groupable(members: Sequence[DeepKoopman]) -> None:
         ]
         if bad:
             raise ValueError(
-                f"ensemble member {k}: grouped training takes only the additive form "
-                f"without {', '.join(bad)}"
+                f"ensemble member {k}: grouped training takes only the additive and "
+                f"sep_ux forms without {', '.join(bad)}"
             )
     shapes = [{n: tuple(p.shape) for n, p in m.named_parameters()} for m in members]
     settings = [_settings(m) for m in members]
@@ -136,7 +144,8 @@ class GroupedDense(nn.Module):
 
 
 class GroupedDeepKoopman(nn.Module):
-    """K additive `DeepKoopman` members (same architecture and loss settings) as one module."""
+    """K additive or ``sep_ux`` `DeepKoopman` members (same architecture and loss settings) as
+    one module."""
 
     def __init__(
         self, members: Sequence[DeepKoopman], share_lifts: bool = True, unique_rows: bool = True
@@ -150,6 +159,9 @@ class GroupedDeepKoopman(nn.Module):
             setattr(self, name, getattr(m0, name))
         self.Kx = nn.Parameter(torch.stack([m.Kx.detach() for m in members]).clone())
         self.Ku = nn.Parameter(torch.stack([m.Ku.detach() for m in members]).clone())
+        self.Kxu = None
+        if self.mixed == "sep_ux":
+            self.Kxu = nn.Parameter(torch.stack([m.Kxu.detach() for m in members]).clone())
         self.phi_x = GroupedDense([m.phi_x for m in members]) if m0.phi_x is not None else None
         self.phi_u = GroupedDense([m.phi_u for m in members]) if m0.phi_u is not None else None
 
@@ -199,13 +211,33 @@ class GroupedDeepKoopman(nn.Module):
         k, b, t, a = x.shape
         return torch.bmm(x.reshape(k, b * t, a), K.mT).reshape(k, b, t, -1)
 
-    def rollout(self, psi0: torch.Tensor, drive: torch.Tensor) -> torch.Tensor:
-        """States (K, B, H, n) from lifted psi0 (K, B, nL) under Ku psi_u terms (K, B, H, nL)."""
+    def mixed_term(self, psi: torch.Tensor, pu: torch.Tensor) -> torch.Tensor:
+        """``sep_ux``'s K_xu M_u(u) psi_x per member for psi (K, B, T, nL) and the lifted
+        inputs pu (K, B, T, mL): (K, B, T, nL)."""
+        feats = mixed_features("sep_ux", psi, pu[..., : self.mixed_inputs])
+        return self.apply_blocks(feats, self.Kxu)
+
+    def rollout(
+        self, psi0: torch.Tensor, drive: torch.Tensor, pu: torch.Tensor | None = None
+    ) -> torch.Tensor:
+        """States (K, B, H, n) from lifted psi0 (K, B, nL) under Ku psi_u terms (K, B, H, nL)
+        (``sep_ux``: and the lifted inputs pu (K, B, H, mL) of its mixed term)."""
         psi, out, KxT = psi0, [], self.Kx.mT
         for k in range(drive.shape[2]):
-            psi = torch.bmm(psi, KxT) + drive[:, :, k]
+            nxt = torch.bmm(psi, KxT) + drive[:, :, k]
+            if self.Kxu is not None:
+                nxt = nxt + self.mixed_term(psi[:, :, None], pu[:, :, k : k + 1])[:, :, 0]
+            psi = nxt
             out.append(psi[..., : self.n_states])
         return torch.stack(out, 2)
+
+    def transitions(self, v: torch.Tensor) -> torch.Tensor:
+        """``sep_ux``'s A(v) = Kx + K_xu M_u(v) per member at scaled inputs v (K, N, m):
+        (K, N, nL, nL)."""
+        K, nl, k = len(self), self.Kx.shape[-1], self.mixed_inputs
+        pu = self.psi_u(v[:, :, None])[:, :, 0, :k]  # (K, N, k)
+        blocks = self.Kxu.reshape(K, nl, k, nl).transpose(1, 2)  # (K, k, nL, nL)
+        return self.Kx[:, None] + torch.einsum("knj,kjab->knab", pu, blocks)
 
     def loss_terms(self, z: torch.Tensor, v: torch.Tensor) -> dict[str, torch.Tensor]:
         """`DeepKoopman.loss`'s terms per member ((K,) each) on windows z (B, H + 1, n),
@@ -213,32 +245,45 @@ class GroupedDeepKoopman(nn.Module):
         psi, pu = self.psi_x(z), self.psi_u(v)
         drive = self.apply_blocks(pu, self.Ku)
         pred = self.apply_blocks(psi[:, :, :-1], self.Kx) + drive
+        if self.Kxu is not None:
+            pred = pred + self.mixed_term(psi[:, :, :-1], pu)
         terms = {"one_step": (psi[:, :, 1:] - pred).pow(2).mean((1, 2, 3))}
         total = terms["one_step"]
         if self.multistep_weight > 0:
             h = min(self.horizon, v.shape[-2])
             zt = z if z.ndim == 4 else z[None]
             if self.share_lifts:
-                psi0, dr = psi[:, :, 0], drive[:, :, :h]
+                psi0, pu_h = psi[:, :, 0], pu[:, :, :h]
+                dr = drive[:, :, :h]
             else:  # as DeepKoopman.loss: lift z_0 and v again
                 psi0 = self.psi_x(zt[:, :, :1])[:, :, 0]
-                dr = self.apply_blocks(self.psi_u(v[..., :h, :]), self.Ku)
-            err = self.rollout(psi0, dr) - zt[:, :, 1 : h + 1]
+                pu_h = self.psi_u(v[..., :h, :])
+                dr = self.apply_blocks(pu_h, self.Ku)
+            err = self.rollout(psi0, dr, pu_h) - zt[:, :, 1 : h + 1]
             terms["multistep"] = err.pow(2).mean((1, 2, 3))
             total = total + self.multistep_weight * terms["multistep"]
-        return self._penalties(terms, total)
+        return self._penalties(terms, total, v)
 
-    def _penalties(self, terms: dict, total: torch.Tensor) -> dict[str, torch.Tensor]:
-        """Stability (exact rho(Kx)), lambda1 and lambda2 terms per member, as DeepKoopman."""
+    def _penalties(
+        self, terms: dict, total: torch.Tensor, v: torch.Tensor
+    ) -> dict[str, torch.Tensor]:
+        """Stability (exact rho(Kx); ``sep_ux``: the smooth bound on A(u) at the batch's inputs
+        and box corners), lambda1 and lambda2 terms per member, as DeepKoopman."""
         if self.stability_weight > 0:
-            excess = torch.relu(
-                torch.linalg.eigvals(self.Kx).abs().amax(-1) - self.stability_radius
-            )
-            terms["stability"] = excess if self.stability_penalty == "linear" else excess.pow(2)
+            if self.Kxu is not None:
+                vk = v if v.ndim == 4 else v[None].expand(len(self), -1, -1, -1)
+                boxes = torch.stack([input_box(b) for b in vk])  # (K, N, m)
+                rho = spectral_bound(self.transitions(boxes))  # (K, N)
+            else:
+                rho = torch.linalg.eigvals(self.Kx).abs().amax(-1)[:, None]
+            excess = torch.relu(rho - self.stability_radius)
+            excess = excess if self.stability_penalty == "linear" else excess.pow(2)
+            terms["stability"] = excess.mean(1)
             total = total + self.stability_weight * terms["stability"]
         if self.lambda1 > 0:
             norm = torch.linalg.matrix_norm
-            total = total + self.lambda1 * (norm(self.Kx, ord=2) + norm(self.Ku, ord=2))
+            mats = [self.Kx, self.Ku] + ([self.Kxu] if self.Kxu is not None else [])
+            total = total + self.lambda1 * sum(norm(k, ord=2) for k in mats)
         if self.lambda2 > 0:
             nets = [n for n in (self.phi_x, self.phi_u) if n is not None]
             l1 = [p.abs().flatten(1).sum(1) for n in nets for p in n.parameters()]
@@ -256,6 +301,8 @@ class GroupedDeepKoopman(nn.Module):
         for k, m in enumerate(self.members):
             m.Kx.copy_(self.Kx[k])
             m.Ku.copy_(self.Ku[k])
+            if self.Kxu is not None:
+                m.Kxu.copy_(self.Kxu[k])
         for name in ("phi_x", "phi_u"):
             if getattr(self, name) is not None:
                 getattr(self, name).write_back([getattr(m, name) for m in self.members])

@@ -129,8 +129,8 @@ def multistep_errors(
     units (`KoopmanLitModule.multistep_error` per member)."""
     with torch.no_grad():
         psi0 = grouped.psi_x(z[:, :1])[:, :, 0]
-        drive = grouped.apply_blocks(grouped.psi_u(v), grouped.Ku)
-        pred = xs.inverse(grouped.rollout(psi0, drive))
+        pu = grouped.psi_u(v)
+        pred = xs.inverse(grouped.rollout(psi0, grouped.apply_blocks(pu, grouped.Ku), pu))
         pred = torch.cat([x[None, :, :1].expand(len(grouped), -1, -1, -1), pred], 2)
         norm = torch.linalg.vector_norm
         return (norm(pred - x, dim=(2, 3)) / norm(x, dim=(1, 2))).mean(1)
