@@ -341,3 +341,18 @@ def test_a_tiny_runs_figures_pass_the_checks(tiny, monkeypatch, tmp_path):
     monkeypatch.setattr(RunRecorder, "figures", checked)
     run_job(compose_config(tiny))
     assert {"steady_state_landscape.png", "training_curves.png", "eigenvalues.png"} <= set(seen)
+
+
+def test_the_sweep_figure_leaves_out_the_true_best_input_where_it_is_not_unique():
+    """At u1 = 0 x3 is 0 for every u0: u* ties with the true best at another input, so the
+    search's pick (u0 = 10) is not drawn; elsewhere the true best's input is."""
+    v = np.linspace(0, 10, 5)
+    table = pd.DataFrame(
+        {"u1": v, "true_objective": v / 4, "predicted_objective": v / 3.8, "true_best": v / 3.9}
+        | {"u_star_u0": v / 5, "true_best_u_u0": np.r_[10.0, v[1:] / 4.5]}
+    )
+    system = IFFL(input_high=10.0, dt=0.2, x0=[0.0] * 5)
+    fig = figures.sweep_input_figures(system, TargetState(3, "max"), table, 1)["sweep_input.png"]
+    best_line = fig.axes[1].lines[0].get_ydata()
+    assert np.isnan(best_line[0]) and np.allclose(best_line[1:], v[1:] / 4.5)
+    plt.close(fig)

@@ -208,13 +208,21 @@ def sweep_input_figures(
     held = (
         "" if spec is None or not spec.fixed else f", held: {spec.describe(names)['fixed_inputs']}"
     )
+    true_j, best = table["true_objective"].to_numpy(float), table["true_best"].to_numpy(float)
+    u_star = table[[f"u_star_{names[j]}" for j in free]].to_numpy(float)
+    u_best = table[[f"true_best_u_{names[j]}" for j in free]].to_numpy(float, copy=True)
+    # where u* reaches the true best at another input, the best input is not unique (a flat
+    # objective, e.g. x3 = 0 at u1 = 0): the search's pick is not drawn
+    scale = 1e-12 * max(float(np.nanmax(np.abs(best), initial=0.0)), 1e-300)
+    tied = np.isclose(true_j, best, rtol=1e-9, atol=scale)
+    u_best[tied & ~np.isclose(u_star, u_best).all(1)] = np.nan
     fig = plotting.sweep_input_figure(
         table[names[index]].to_numpy(float),
-        table["true_objective"].to_numpy(float),
+        true_j,
         table["predicted_objective"].to_numpy(float),
-        table["true_best"].to_numpy(float),
-        table[[f"u_star_{names[j]}" for j in free]].to_numpy(float),
-        table[[f"true_best_u_{names[j]}" for j in free]].to_numpy(float),
+        best,
+        u_star,
+        u_best,
         swept_label=system.input_label(index),
         value_label=lab["steady"],
         input_labels=[system.input_label(j) for j in free],
