@@ -255,3 +255,33 @@ def test_a_two_member_job_trains_batched(store):
     }
     figs = {Path(a.path).name for a in client.list_artifacts(run.info.run_id, "figures")}
     assert "training_curves.png" in figs
+
+
+@pytest.mark.slow
+def test_one_model_in_the_plain_loop_equals_its_lightning_fit(store):
+    """``trainer.loop=plain``: one deepDMD model trains in the grouped loop (K = 1), with the
+    Lightning fit's batches, curves and checkpoints, and its numbers up to float32 round-off;
+    bad values and a resume are refused naming the key."""
+    for loop in ("plain", "lightning"):
+        cfg = ["experiment=tiny", f"trainer.loop={loop}", f"tracking.run_name={loop}"]
+        run_job(compose_config([*cfg, f"tracking.tracking_uri={store}"]))
+    client = mlflow.MlflowClient(store)
+    exp = client.get_experiment_by_name("ssprog").experiment_id
+    runs = {r.info.run_name: r for r in client.search_runs([exp])}
+    plain, light = runs["plain"], runs["lightning"]
+    assert plain.info.status == light.info.status == "FINISHED"
+    assert "ensemble_training" not in plain.data.tags
+    for key in ("test_multistep_rel_err", "best_val_multistep_rel_err", "regret"):
+        assert plain.data.metrics[key] == pytest.approx(light.data.metrics[key], rel=1e-5)
+    curves = [
+        [m.value for m in client.get_metric_history(r.info.run_id, "val_multistep_rel_err")]
+        for r in (plain, light)
+    ]
+    assert len(curves[0]) == len(curves[1]) == 3
+    assert curves[0] == pytest.approx(curves[1], rel=1e-5)
+    arts = {a.path for a in client.list_artifacts(plain.info.run_id, "checkpoints")}
+    assert {"checkpoints/best.ckpt", "checkpoints/last.ckpt"} <= arts
+    with pytest.raises(ConfigError, match="^trainer.loop: must be lightning or plain"):
+        validate(compose_config(["experiment=tiny", "trainer.loop=fast"]))
+    with pytest.raises(ConfigError, match="^resume: a trainer.loop=plain run cannot be resumed"):
+        validate(compose_config(["experiment=tiny", "trainer.loop=plain", "resume=abc"]))

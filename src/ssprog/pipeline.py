@@ -329,8 +329,16 @@ def _fit_members(
     """The job's own model, and for an ensemble the other members (seeds seed + k; with
     ``model.bootstrap`` every member on its own resample of the training trajectories):
     trained as one grouped model where `why_not_batched` finds no reason against it and
-    ``model.ensemble_training=batched``, else one after another (tag ``ensemble_training``)."""
+    ``model.ensemble_training=batched``, else one after another (tag ``ensemble_training``).
+    One deepDMD model with ``trainer.loop=plain`` trains in that grouped loop (K = 1)."""
     part = (lambda k: bootstrap(data, cfg.seed + k)) if v.bootstrap else (lambda k: data)
+    if v.members == 1 and cfg.trainer.get("loop", "lightning") == "plain":
+        why = why_not_batched(v.estimator)
+        if callbacks and why is None:
+            why = "Lightning callbacks (a search's pruning) need a Trainer"
+        if why is None:
+            return _fit_batched(cfg, v, [part(0)], rec)
+        log.info("trainer.loop=plain: trained by Lightning (%s)", why)
     if v.members > 1:
         why = why_not_batched(v.estimator)
         if cfg.model.get("ensemble_training", "batched") != "batched":

@@ -263,6 +263,9 @@ class TrainerConfig:
     windows_per_epoch: int | None = None
     tensor_batches: bool = False
     reuse_lifts: bool = False
+    # lightning: a Lightning Trainer | plain: one deepDMD model through the grouped training
+    # loop of ensembles (`ssprog.training.ensemble.fit_grouped`, K = 1); other models: Lightning
+    loop: str = "lightning"
 
 
 @dataclass

@@ -316,6 +316,17 @@ def _check_ensemble(cfg: DictConfig) -> None:
         "resume",
         "an ensemble run (model.ensemble > 1) cannot be resumed; run it again",
     )
+    loop = cfg.trainer.get("loop", "lightning")
+    _require(
+        loop in ("lightning", "plain"),
+        "trainer.loop",
+        f"must be lightning or plain, got {loop!r}",
+    )
+    _require(
+        loop == "lightning" or not cfg.get("resume"),
+        "resume",
+        "a trainer.loop=plain run cannot be resumed; run it again",
+    )
     p = cfg.program
     _require(
         p.robust in ("mean", "lcb", "worst"),

@@ -20,3 +20,7 @@ deterministic: true
 windows_per_epoch: null  # n: n windows per epoch, seeded draws without replacement (null: all)
 tensor_batches: false  # true: batches indexed from tensors, the same batches as the DataLoader's
 reuse_lifts: false  # true: the rollout reuses the one-step term's lifts (equal up to round-off)
+# lightning: a Lightning Trainer | plain: a deepDMD model trains in the plain loop that batched
+# ensembles use (no Lightning; the same batches, equal up to round-off; measured:
+# benchmarks/README.md); no resume of an interrupted run
+loop: lightning
