@@ -302,14 +302,19 @@ def estimator_node(model: DictConfig) -> DictConfig:
     return OmegaConf.masked_copy(model, [k for k in model if k not in ENSEMBLE_KEYS])
 
 
+def _one_of(value: object, key: str, options: tuple[str, ...]) -> None:
+    """``key`` must be one of ``options`` (the error names them: "must be a, b or c")."""
+    names = f"{', '.join(options[:-1])} or {options[-1]}"
+    _require(value in options, key, f"must be {names}, got {value!r}")
+
+
 def _check_ensemble(cfg: DictConfig) -> None:
     k = cfg.model.get("ensemble", 1)
     _require(k >= 1, "model.ensemble", f"must be >= 1 (1: one model), got {k}")
-    how = cfg.model.get("ensemble_training", "batched")
-    _require(
-        how in ("batched", "sequential"),
+    _one_of(
+        cfg.model.get("ensemble_training", "batched"),
         "model.ensemble_training",
-        f"must be batched or sequential, got {how!r}",
+        ("batched", "sequential"),
     )
     _require(
         k == 1 or not cfg.get("resume"),
@@ -317,22 +322,14 @@ def _check_ensemble(cfg: DictConfig) -> None:
         "an ensemble run (model.ensemble > 1) cannot be resumed; run it again",
     )
     loop = cfg.trainer.get("loop", "lightning")
-    _require(
-        loop in ("lightning", "plain"),
-        "trainer.loop",
-        f"must be lightning or plain, got {loop!r}",
-    )
+    _one_of(loop, "trainer.loop", ("lightning", "plain"))
     _require(
         loop == "lightning" or not cfg.get("resume"),
         "resume",
         "a trainer.loop=plain run cannot be resumed; run it again",
     )
     p = cfg.program
-    _require(
-        p.robust in ("mean", "lcb", "worst"),
-        "program.robust",
-        f"must be mean, lcb or worst, got {p.robust!r}",
-    )
+    _one_of(p.robust, "program.robust", ("mean", "lcb", "worst"))
     _require(
         0 <= p.trust_agree <= 1, "program.trust_agree", f"must be in [0, 1], got {p.trust_agree}"
     )
