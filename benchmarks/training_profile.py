@@ -1,6 +1,7 @@
 """Where a deepDMD training step's time goes, and the training time to a test-error target of
 training variants run side by side (same seed, same data, the job's own `fit_deepdmd`:
-validation every epoch, checkpoints, early stopping, the cosine schedule).
+validation every epoch, checkpoints, early stopping, the cosine schedule; with
+``trainer.loop=plain`` the job's plain loop, `fit_batched` with one member).
 
     python benchmarks/training_profile.py profile [OVERRIDE ...]
     python benchmarks/training_profile.py race [--target 0.05] [--rounds 2] \\
@@ -33,7 +34,9 @@ from ssprog.config.validate import estimator_node, validate
 from ssprog.data.datamodule import TrajectoryDataModule
 from ssprog.data.trajectories import Standardizer
 from ssprog.evaluation import relative_errors
+from ssprog.models.contract import TrainingSetup
 from ssprog.stages.data import prepare_data
+from ssprog.stages.ensemble import fit_batched
 from ssprog.training.fit import fit_deepdmd
 
 SPEED = "trainer.tensor_batches=true,trainer.reuse_lifts=true"
@@ -77,8 +80,9 @@ def _setup(overrides: Sequence[str], seed: int) -> dict[str, Any]:
     d = prepare_data(v.data_source, v.system, cfg.dataset.n_val, cfg.dataset.n_test, seed)
     train, val, test, xs, us = d.train, d.val, d.test, d.x_scaler, d.u_scaler
     net = instantiate(estimator_node(cfg.model), _convert_="all")
-    net.prepare(train, xs, us, v.system)
     trainer = OmegaConf.to_container(cfg.trainer, resolve=True)
+    if trainer.get("loop") != "plain":  # the plain loop's `fit_batched` prepares the net
+        net.prepare(train, xs, us, v.system)
     dm = TrajectoryDataModule(
         train,
         val,
@@ -91,12 +95,50 @@ def _setup(overrides: Sequence[str], seed: int) -> dict[str, Any]:
         windows_per_epoch=trainer.get("windows_per_epoch"),
         tensor_batches=bool(trainer.get("tensor_batches")),
     )
-    return dict(cfg=cfg, v=v, net=net, dm=dm, test=test, xs=xs, us=us, trainer=trainer)
+    return dict(cfg=cfg, v=v, net=net, dm=dm, data=d, test=test, xs=xs, us=us, trainer=trainer)
+
+
+class PlainClock(Clock):
+    """`Clock` for ``trainer.loop=plain``: `fit_grouped`'s ``stop_when``."""
+
+    def __init__(self, net: Any, *args: Any) -> None:
+        super().__init__(*args)
+        self.net, self.t0 = net, time.perf_counter()
+
+    def __call__(self, epochs: int) -> bool:
+        t = time.perf_counter()
+        km = self.net.to_koopman(self.xs, self.us)
+        err = relative_errors(km.predict(self.test.X[:, 0], self.test.U), self.test.X).mean()
+        point = (epochs, t - self.t0 - self.excluded, float(err))
+        self.curve.append(point)
+        if err <= self.target and self.hit is None:
+            self.hit = point
+        self.excluded += time.perf_counter() - t
+        return self.hit is not None
+
+
+def race_plain(s: dict[str, Any], seed: int, target: float) -> Clock:
+    """One ``trainer.loop=plain`` variant, as the job trains it (`fit_batched`, K = 1)."""
+    v, cfg = s["v"], s["cfg"]
+    clock = PlainClock(s["net"], s["test"], s["xs"], s["us"], target)
+    setup = TrainingSetup(
+        optimizer=v.optimizer,
+        scheduler=v.scheduler,
+        trainer={**s["trainer"], "accelerator": "cpu"},
+        batch_size=cfg.dataset.batch_size,
+        seed=seed,
+        ckpt_dir=None,
+    )
+    fit_batched([s["net"]], [s["data"]], v.system, setup, [seed], stop_when=clock)
+    return clock
 
 
 def race_one(overrides: Sequence[str], seed: int, target: float) -> Clock:
-    """Train one variant with `fit_deepdmd` until the test error is below ``target``."""
+    """Train one variant with `fit_deepdmd` (or the plain loop, ``trainer.loop=plain``) until
+    the test error is below ``target``."""
     s = _setup(overrides, seed)
+    if s["trainer"].get("loop") == "plain":
+        return race_plain(s, seed, target)
     clock = Clock(s["test"], s["xs"], s["us"], target)
     trainer = {**s["trainer"], "accelerator": "cpu", "enable_progress_bar": False}
     with tempfile.TemporaryDirectory() as tmp:

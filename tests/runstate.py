@@ -14,6 +14,7 @@ FAST = [
     "program.verify.true_grid=3",
     "program.verify.n_refine=0",
     "program.verify.n_random=1",
+    "tracking.figures=false",  # drawing is ~1 s a job; test_figures draws them
 ]
 # a closed-form model on the tiny data (no training), for faults after the fit
 DMDC = [

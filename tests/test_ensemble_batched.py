@@ -285,3 +285,37 @@ def test_one_model_in_the_plain_loop_equals_its_lightning_fit(store):
         validate(compose_config(["experiment=tiny", "trainer.loop=fast"]))
     with pytest.raises(ConfigError, match="^resume: a trainer.loop=plain run cannot be resumed"):
         validate(compose_config(["experiment=tiny", "trainer.loop=plain", "resume=abc"]))
+
+
+def test_stop_when_sees_the_current_weights_and_ends_training(tiny):
+    """``stop_when(epochs)`` is called after every epoch with the members holding that epoch's
+    weights (each member's own validation error, as the hook logged it), and a true answer
+    ends the fit there."""
+    cfg, v, data = tiny
+    members = _members(v, data, 2, torch.float32)
+    seen: list[dict] = []
+    asked: list[tuple[int, float, float]] = []
+
+    def stop_when(epochs: int) -> bool:
+        asked.append((epochs, _val_error(members[0], data), _val_error(members[1], data)))
+        return epochs == 2
+
+    fit_grouped(
+        members,
+        [data.train] * 2,
+        data.val,
+        data.x_scaler,
+        data.u_scaler,
+        v.optimizer,
+        v.scheduler,
+        {**cfg.trainer, "max_epochs": 5},
+        cfg.dataset.batch_size,
+        [0, 1],
+        None,
+        lambda metrics, step: seen.append(metrics),
+        stop_when=stop_when,
+    )
+    assert [a[0] for a in asked] == [1, 2] and len(seen) == 2
+    for (_, e0, e1), m in zip(asked, seen, strict=True):
+        assert e0 == pytest.approx(m["val_multistep_rel_err"], rel=1e-5)
+        assert e1 == pytest.approx(m["member1_val_multistep_rel_err"], rel=1e-5)

@@ -356,3 +356,28 @@ def test_the_sweep_figure_leaves_out_the_true_best_input_where_it_is_not_unique(
     best_line = fig.axes[1].lines[0].get_ydata()
     assert np.isnan(best_line[0]) and np.allclose(best_line[1:], v[1:] / 4.5)
     plt.close(fig)
+
+
+def test_a_run_without_figures_logs_the_same_numbers_and_no_png(tiny, monkeypatch, tmp_path):
+    """``tracking.figures=false``: nothing drawn or logged under ``figures/``, every metric
+    the same as with the figures."""
+    from conftest import compose_config
+    from runstate import DMDC, artifacts, runs
+
+    from ssprog.pipeline import run_job
+
+    monkeypatch.chdir(tmp_path)
+    for flag in ("true", "false"):
+        run_job(compose_config([*tiny, *DMDC, f"tracking.figures={flag}"]))
+    store = tiny[1].split("=", 1)[1]
+    off, on = sorted(runs(store), key=lambda r: r.data.params["tracking.figures"])
+    assert off.data.params["tracking.figures"] == "False"
+    drawn = {a for a in artifacts(store, on.info.run_id) if a.startswith("figures/")}
+    assert {"figures/steady_state_landscape.png", "figures/eigenvalues.png"} <= drawn
+    assert not any(a.startswith("figures/") for a in artifacts(store, off.info.run_id))
+    assert "programming.json" in artifacts(store, off.info.run_id)
+
+    def numbers(run):
+        return {k: v for k, v in run.data.metrics.items() if not k.startswith("time_")}
+
+    assert numbers(off) == numbers(on)

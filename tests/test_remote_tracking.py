@@ -89,6 +89,7 @@ def remote_sweep(server, tmp_path_factory, request):
             [
                 "-m",
                 *FAST,
+                "tracking.figures=true",  # the UI shows them
                 f"tracking.tracking_uri={url}",
                 "seed=0",
                 f"hydra.sweep.dir={sweep_dir / 'multirun'}",

@@ -156,14 +156,19 @@ def _run_stages(
         rec.metrics({f"true_{k}_at_u_star": v for k, v in outputs["true_at_u_star"].items()})
     rec.verified(verified, programmed, {**times, "time_total_s": time.perf_counter() - t0})
     trust = _trust(cfg, v, programmed, verified, vs, rec)
-    rec.figures(
-        figures.program_figures(system, objective, programmed, verified, vs, data.train.U.mean(1))
-    )
+    if rec.draw:
+        rec.figures(
+            figures.program_figures(
+                system, objective, programmed, verified, vs, data.train.U.mean(1)
+            )
+        )
     sweep = None
     if v.sweep is not None:
         t4 = time.perf_counter()
         sweep = _sweep(cfg, v, [f.model for f in members], data, vs)
-        fig = figures.sweep_input_figures(system, objective, sweep, v.sweep[0], v.spec)
+        fig = {}
+        if rec.draw:
+            fig = figures.sweep_input_figures(system, objective, sweep, v.sweep[0], v.spec)
         rec.sweep_input(sweep, fig, time.perf_counter() - t4)
     rec.summary(ev.test_error, programmed, verified, trust, sweep)
     return ev.test_error
@@ -223,7 +228,8 @@ def _evaluate(
         rec.metrics({f"member{k}_test_multistep_rel_err": e for k, e in enumerate(errors)})
     rec.metrics(ev.metrics)
     rec.metrics(ev.coverage)
-    rec.figures(figures.evaluation_figures(system, data, ev, models[0]))
+    if rec.draw:
+        rec.figures(figures.evaluation_figures(system, data, ev, models[0]))
     return ev
 
 

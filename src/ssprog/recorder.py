@@ -94,8 +94,9 @@ def programming_report(
 class RunRecorder:
     """Records one job into the active MLflow run; ``out`` is a scratch folder for files."""
 
-    def __init__(self, uri: str, run_id: str, out: Path) -> None:
+    def __init__(self, uri: str, run_id: str, out: Path, draw: bool = True) -> None:
         self.uri, self.run_id, self.out = uri, run_id, out
+        self.draw = draw  # False (``tracking.figures=false``): no figures are drawn or logged
         self._report: dict[str, Any] | None = None  # programming_report's arguments
         self._noise: str | None = None  # the training data's measurement noise (summary)
 
@@ -122,7 +123,7 @@ class RunRecorder:
             parent_run_id=cfg.tracking.get("parent_run_id"),
             tags=tags,
         ) as run:
-            rec = cls(uri, run.info.run_id, out)
+            rec = cls(uri, run.info.run_id, out, draw=bool(cfg.tracking.get("figures", True)))
             if resumed is None:
                 mlflow.log_params(params)
                 mlflow.log_text(
@@ -193,6 +194,8 @@ class RunRecorder:
 
     def training_curves(self) -> None:
         """``figures/training_curves.png`` from the metric history logged during training."""
+        if not self.draw:
+            return
         client = mlflow.MlflowClient(self.uri)
         hist = {
             n: [(m.step, m.value) for m in client.get_metric_history(self.run_id, n)]

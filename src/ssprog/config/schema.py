@@ -346,6 +346,7 @@ class TrackingConfig:
     parent_run_id: str | None = None  # nest the run under this one (tag mlflow.parentRunId)
     log_model: bool = True
     checkpoint_every_n_epochs: int = 1  # copy last.ckpt to the run this often (0: at the end)
+    figures: bool = True  # false: no figures drawn or logged (large sweeps; the numbers stay)
 
 
 @dataclass

@@ -69,11 +69,13 @@ def fit_batched(
     ckpt_dirs: Sequence[Path] | None = None,
     on_metrics: Sequence[Callable[[dict[str, float]], None] | None] = (),
     on_epoch: EpochHook | None = None,
+    stop_when: Callable[[int], bool] | None = None,
 ) -> list[Fitted]:
     """The fit stage of K deepDMD members at once: each ``prepare``d on its own data (facts to
     ``on_metrics[k]``), trained as one grouped model (`ssprog.training.ensemble.fit_grouped`,
     member k on ``datas[k].train`` with batches from ``seeds[k]``), each its own
-    `KoopmanModel`. The members share the validation data and scalers (``datas[0]``'s)."""
+    `KoopmanModel` (``stop_when``: as in `fit_grouped`). The members share the validation
+    data and scalers (``datas[0]``'s)."""
     d0 = datas[0]
     for k, (est, data) in enumerate(zip(estimators, datas, strict=True)):
         facts = est.prepare(data.train, data.x_scaler, data.u_scaler, system)
@@ -93,6 +95,7 @@ def fit_batched(
         seeds,
         ckpt_dirs,
         on_epoch,
+        stop_when,
     )
     return [
         Fitted(est, est.to_koopman(d0.x_scaler, d0.u_scaler), info)

@@ -159,13 +159,15 @@ def fit_grouped(
     seeds: Sequence[int],
     ckpt_dirs: Sequence[Path] | None = None,
     on_epoch: EpochHook | None = None,
+    stop_when: Callable[[int], bool] | None = None,
 ) -> list[dict[str, Any]]:
     """Train ``members`` (member k on ``trains[k]``, batches from ``seeds[k]``) in place as one
     grouped model; each ends with its best-validation weights. ``ckpt_dirs[k]`` receives
     member k's ``best.ckpt`` / ``last.ckpt`` (Lightning's layout: ``state_dict`` of ``net.*``);
     ``on_epoch`` gets every epoch's metrics (member 0's as the single fit names them, the
-    others as ``member<k>_*``) and the optimiser step. Returns each member's fit facts
-    (those of `fit_deepdmd`)."""
+    others as ``member<k>_*``) and the optimiser step; ``stop_when(epochs)``, called after each
+    epoch with the members holding the current weights, ends training when true. Returns each
+    member's fit facts (those of `fit_deepdmd`)."""
     grouped = GroupedDeepKoopman(members, share_lifts=True)
     device = _device(trainer_cfg)
     grouped.to(device)
@@ -236,6 +238,11 @@ def fit_grouped(
                 _progress(epoch + 1, max_epochs, metrics, K)
             if not bool(tracker.active.any()):
                 break
+            if stop_when is not None:
+                with torch.no_grad():
+                    grouped.write_back()
+                if stop_when(epoch + 1):
+                    break
             if limit is not None and time.monotonic() - t0 > limit:
                 log.info("trainer.max_time reached after %d epochs", epoch + 1)
                 break
