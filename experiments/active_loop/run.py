@@ -125,6 +125,11 @@ def main() -> None:
     )
     p.add_argument("--label", help="the strategy column's name for a --set variant")
     p.add_argument(
+        "--suffix",
+        default="",
+        help="table<suffix>.md and regret_vs_experiments<suffix>.png (e.g. _sep_ux)",
+    )
+    p.add_argument(
         "--results",
         type=Path,
         nargs="+",
@@ -142,8 +147,8 @@ def main() -> None:
     else:
         strategies = tuple(a.strategies or STRATEGIES)
         df = run(a.seeds or [0], a.store, strategies, a.results[0], a.set, a.label)
-    (HERE / "table.md").write_text(table(df))
-    figure(df, HERE / "regret_vs_experiments.png")
+    (HERE / f"table{a.suffix}.md").write_text(table(df))
+    figure(df, HERE / f"regret_vs_experiments{a.suffix}.png")
     print(table(df))
 
 
