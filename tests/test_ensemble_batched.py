@@ -218,7 +218,9 @@ def test_which_ensembles_train_batched(tiny):
     assert why_not_batched(tiny[1].estimator) is None
     assert why_not_batched(DeepKoopman(5, 2, mixed="sep_ux")) is None
     assert "model.mixed=full" in why_not_batched(DeepKoopman(5, 2, mixed="full"))
-    assert "model.conserve" in why_not_batched(DeepKoopman(5, 2, conserve=True))
+    assert why_not_batched(DeepKoopman(5, 2, conserve=True, rest_weight=1.0)) is None
+    sep = DeepKoopman(5, 2, mixed="sep_ux", conserve=True)
+    assert "model.conserve with model.mixed=sep_ux" in why_not_batched(sep)
     assert "not deepDMD" in why_not_batched(DMDc(5, 2))
     with pytest.raises(ConfigError, match="^model.ensemble_training: must be batched or"):
         validate(compose_config(["experiment=tiny", "model.ensemble_training=fast"]))

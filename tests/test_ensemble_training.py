@@ -22,6 +22,11 @@ def members(k: int = 3, **kw) -> list[DeepKoopman]:
         if net.Kxu is not None:  # sep_ux starts at K_xu = 0: give the mixed term a value
             with torch.no_grad():
                 net.Kxu.normal_(0.0, 0.3)
+        if net.conserve:  # z0 + z1 conserved
+            net.set_conserved(torch.tensor([[1.0, 1.0]]))
+        if net.rest_weight > 0:  # each member its own rest states (as on its own bootstrap)
+            gen = torch.Generator().manual_seed(10 + i)
+            net.set_rest_states(torch.randn(4, 2, generator=gen), torch.randn(4, 1, generator=gen))
         out.append(net)
     return out
 
@@ -46,6 +51,16 @@ OPTIONS = [
         "stability_radius": 0.3,
         "stability_penalty": "linear",
     },
+    {"conserve": True},
+    # the promoter preset's terms: conservation, the exact penalty on the class, rest states
+    {
+        "conserve": True,
+        "rest_weight": 0.7,
+        "stability_weight": 2.0,
+        "stability_radius": 0.5,
+        "stability_penalty": "linear",
+    },
+    {"rest_weight": 1.0, "n_lift_u": 0},
 ]
 
 
@@ -58,7 +73,7 @@ def test_grouped_terms_and_gradients_are_each_members_own(kw, share_lifts):
     terms = grouped.loss_terms(z, v)
     for k, net in enumerate(nets):
         own = net.loss(z, v)
-        for name in ("one_step", "multistep", "stability"):
+        for name in ("one_step", "multistep", "stability", "rest"):
             if name in own:
                 assert float(terms[name][k]) == pytest.approx(float(own[name]), rel=1e-12)
         assert float(terms["loss"][k]) == pytest.approx(float(own["loss"]), rel=1e-12)

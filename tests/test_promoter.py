@@ -4,6 +4,7 @@ ramp-input data, Koopman steady states on a conservation class, and a pipeline r
 from __future__ import annotations
 
 import json
+import logging
 from pathlib import Path
 
 import mlflow
@@ -195,9 +196,13 @@ def test_tiny_pipeline_on_the_printed_model_fails_with_no_steady_state(store):
 
 
 @pytest.mark.slow
-def test_tiny_pipeline_on_the_corrected_model_reports_a_regret(store, tmp_path):
-    cfg = compose_config([*PROMOTER_TINY, f"tracking.tracking_uri={store}"])
-    run_job(cfg)
+@pytest.mark.parametrize("loop", ["lightning", "plain"])
+def test_tiny_pipeline_on_the_corrected_model_reports_a_regret(store, tmp_path, caplog, loop):
+    """Also in the plain loop, which takes the preset's conserve and rest_weight terms."""
+    cfg = compose_config([*PROMOTER_TINY, f"tracking.tracking_uri={store}", f"trainer.loop={loop}"])
+    with caplog.at_level(logging.INFO, logger="ssprog"):
+        run_job(cfg)
+    assert "trained by Lightning" not in caplog.text
     client = mlflow.MlflowClient(store)
     (run,) = client.search_runs([client.get_experiment_by_name("ssprog").experiment_id])
     assert run.info.status == "FINISHED"

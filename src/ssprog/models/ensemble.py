@@ -10,9 +10,10 @@ reuses the one-step term's lifts psi_x(z_0), psi_u(v) instead of recomputing the
 values; ``share_lifts=False`` recomputes them, as `DeepKoopman.loss` does).
 
 The additive and the bilinear form are grouped (``mixed='none'`` or ``'sep_ux'``: K_xu
-(K, nL, k nL) and A(u) = Kx + sum_j u_j K_j per member; no fixed dictionaries, no ``conserve``,
-no ``rest_weight``); ``stability_weight`` (sep_ux: the smooth bound on A(u) at the batch's
-inputs and box corners), ``lambda1``, ``lambda2`` are. The job trains
+(K, nL, k nL) and A(u) = Kx + sum_j u_j K_j per member; no fixed dictionaries), the additive
+form also with ``conserve`` (the members' common conservation projector) and ``rest_weight``;
+``stability_weight`` (sep_ux: the smooth bound on A(u) at the batch's inputs and box corners;
+with ``conserve``: rho of Kx on the class), ``lambda1``, ``lambda2`` are. The job trains
 ensembles with it (`ssprog.training.ensemble.fit_grouped`, ``model.ensemble_training``).
 Measured on the default IFFL job against K sequential fits and against `torch.func.vmap` over
 stacked parameters in ``benchmarks/ensemble_training.py``.
@@ -48,6 +49,8 @@ SHARED_SETTINGS = (
     "stability_penalty",
     "mixed",
     "mixed_inputs",
+    "conserve",
+    "rest_weight",
 )
 
 
@@ -60,8 +63,11 @@ def check_groupable(members: Sequence[DeepKoopman]) -> None:
             name
             for name, off in (
                 (f"model.mixed={m.mixed}", m.mixed in GROUPED_FORMS),
-                ("model.conserve", not m.conserve),
-                ("model.rest_weight", m.rest_weight == 0),
+                (f"model.conserve with model.mixed={m.mixed}", not m.conserve or m.mixed == "none"),
+                (
+                    f"model.rest_weight with model.mixed={m.mixed}",
+                    not m.rest_weight or m.mixed == "none",
+                ),
                 ("model.x_observables", not len(m.dictionary.parts)),
                 ("model.u_observables", not len(m.u_dictionary.parts)),
             )
@@ -69,13 +75,16 @@ def check_groupable(members: Sequence[DeepKoopman]) -> None:
         ]
         if bad:
             raise ValueError(
-                f"ensemble member {k}: grouped training takes only the additive and "
-                f"sep_ux forms without {', '.join(bad)}"
+                f"ensemble member {k}: grouped training takes the additive and sep_ux forms "
+                f"(conserve and rest_weight: additive only), not {', '.join(bad)}"
             )
     shapes = [{n: tuple(p.shape) for n, p in m.named_parameters()} for m in members]
     settings = [_settings(m) for m in members]
     for k in range(1, len(members)):
-        if shapes[k] != shapes[0] or settings[k] != settings[0]:
+        same_class = not members[0].conserve or torch.equal(
+            members[k].conserved_projector, members[0].conserved_projector
+        )
+        if shapes[k] != shapes[0] or settings[k] != settings[0] or not same_class:
             raise ValueError(
                 f"ensemble member {k}: its architecture or loss differs from member 0's"
             )
@@ -164,6 +173,9 @@ class GroupedDeepKoopman(nn.Module):
             self.Kxu = nn.Parameter(torch.stack([m.Kxu.detach() for m in members]).clone())
         self.phi_x = GroupedDense([m.phi_x for m in members]) if m0.phi_x is not None else None
         self.phi_u = GroupedDense([m.phi_u for m in members]) if m0.phi_u is not None else None
+        if self.conserve:  # the members' common projector onto the conserved directions
+            self.register_buffer("projector", m0._projector().clone(), persistent=False)
+            self.register_buffer("class_basis", m0.class_basis().clone(), persistent=False)
 
     def __len__(self) -> int:
         return len(self.members)
@@ -227,9 +239,16 @@ class GroupedDeepKoopman(nn.Module):
             nxt = torch.bmm(psi, KxT) + drive[:, :, k]
             if self.Kxu is not None:
                 nxt = nxt + self.mixed_term(psi[:, :, None], pu[:, :, k : k + 1])[:, :, 0]
-            psi = nxt
+            psi = self._conserved(nxt, psi)
             out.append(psi[..., : self.n_states])
         return torch.stack(out, 2)
+
+    def _conserved(self, out: torch.Tensor, psi: torch.Tensor) -> torch.Tensor:
+        """``conserve``: (I - P) out + P psi, the totals of psi carried over exactly (as
+        `DeepKoopman.step`); out itself otherwise."""
+        if not self.conserve:
+            return out
+        return out - (out - psi) @ self.projector.to(out.dtype)
 
     def transitions(self, v: torch.Tensor) -> torch.Tensor:
         """``sep_ux``'s A(v) = Kx + K_xu M_u(v) per member at scaled inputs v (K, N, m):
@@ -247,6 +266,7 @@ class GroupedDeepKoopman(nn.Module):
         pred = self.apply_blocks(psi[:, :, :-1], self.Kx) + drive
         if self.Kxu is not None:
             pred = pred + self.mixed_term(psi[:, :, :-1], pu)
+        pred = self._conserved(pred, psi[:, :, :-1])
         terms = {"one_step": (psi[:, :, 1:] - pred).pow(2).mean((1, 2, 3))}
         total = terms["one_step"]
         if self.multistep_weight > 0:
@@ -274,12 +294,19 @@ class GroupedDeepKoopman(nn.Module):
                 vk = v if v.ndim == 4 else v[None].expand(len(self), -1, -1, -1)
                 boxes = torch.stack([input_box(b) for b in vk])  # (K, N, m)
                 rho = spectral_bound(self.transitions(boxes))  # (K, N)
-            else:
-                rho = torch.linalg.eigvals(self.Kx).abs().amax(-1)[:, None]
+            else:  # Kx (N^T Kx N on the class): its exact spectral radius
+                A = self.Kx
+                if self.conserve:
+                    N = self.class_basis.to(A.dtype)
+                    A = N.T @ A @ N
+                rho = torch.linalg.eigvals(A).abs().amax(-1)[:, None]
             excess = torch.relu(rho - self.stability_radius)
             excess = excess if self.stability_penalty == "linear" else excess.pow(2)
             terms["stability"] = excess.mean(1)
             total = total + self.stability_weight * terms["stability"]
+        if self.rest_weight > 0:
+            terms["rest"] = self.rest_losses()
+            total = total + self.rest_weight * terms["rest"]
         if self.lambda1 > 0:
             norm = torch.linalg.matrix_norm
             mats = [self.Kx, self.Ku] + ([self.Kxu] if self.Kxu is not None else [])
@@ -290,6 +317,26 @@ class GroupedDeepKoopman(nn.Module):
             total = total + self.lambda2 * sum(l1)
         terms["loss"] = total
         return terms
+
+    def rest_losses(self) -> torch.Tensor:
+        """`DeepKoopman.rest_loss` of every member (K,), on each member's own rest states (the
+        additive form: A = Kx)."""
+        out = []
+        nl = self.Kx.shape[-1]
+        for k, m in enumerate(self.members):
+            if getattr(m, "rest_z", None) is None:
+                raise RuntimeError("model.rest_weight > 0 but set_rest_states was never called")
+            z, v = (t.to(self.Kx.device) for t in (m.rest_z, m.rest_v))
+            rhs = self.psi_u(v[:, None])[k, :, 0] @ self.Ku[k].T
+            eye = torch.eye(nl, dtype=rhs.dtype, device=rhs.device)
+            M = eye - self.Kx[k].expand(len(v), nl, nl)
+            if self.conserve:
+                P = self.projector.to(rhs.dtype)
+                M = (eye - P) @ M + P
+                rhs = rhs - rhs @ P + self.psi_x(z[:, None])[k, :, 0] @ P
+            psi = torch.linalg.solve(M, rhs.unsqueeze(-1)).squeeze(-1)
+            out.append((psi[:, : self.n_states] - z).pow(2).mean())
+        return torch.stack(out)
 
     def losses(self, z: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
         """Every member's total loss (K,)."""

@@ -49,8 +49,8 @@ def bootstrap(data: PreparedData, seed: int) -> PreparedData:
 
 def why_not_batched(estimator: object) -> str | None:
     """Why an ensemble of ``estimator``'s kind cannot train as one grouped model (None: it
-    can): only additive or ``sep_ux`` deepDMD without fixed dictionaries, ``conserve`` or
-    ``rest_weight``."""
+    can): only additive or ``sep_ux`` deepDMD without fixed dictionaries, ``conserve`` and
+    ``rest_weight`` with the additive form only."""
     if not isinstance(estimator, DeepKoopman):
         return f"{type(estimator).__name__} is not deepDMD"
     try:
