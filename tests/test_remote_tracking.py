@@ -146,23 +146,28 @@ def _chromium(*args: str) -> str:
     return out.stdout
 
 
+def _rendered(url: str, *needles: str, tries: int = 3) -> str:
+    """The page's DOM once it shows every needle (a loaded machine can end Chromium's virtual
+    time before the UI has fetched an artifact: the page is loaded again, up to ``tries``)."""
+    for _ in range(tries):
+        dom = _chromium("--dump-dom", url)
+        if all(n in dom for n in needles):
+            break
+    return dom
+
+
 @pytest.mark.skipif(CHROMIUM is None, reason="chromium not installed (apt-get install chromium)")
 def test_mlflow_ui_shows_figures_files_and_the_sweep_table(remote_sweep, tmp_path):
     url, _, parent, child = remote_sweep
     page = f"{url}/#/experiments/{child.info.experiment_id}/runs"
     figure = f"{page}/{child.info.run_id}/artifacts/figures/prediction_vs_truth.png"
-    dom = _chromium("--dump-dom", figure)
-    for name in (
-        "figures",
-        "model",
-        "checkpoints",
-        "programming.json",
-        "config.yaml",
-        "prediction_vs_truth.png",
-    ):
+    names = ("figures", "model", "checkpoints", "programming.json", "config.yaml")
+    dom = _rendered(figure, *names, "prediction_vs_truth.png")
+    for name in (*names, "prediction_vs_truth.png"):
         assert name in dom, name
-    table = _chromium("--dump-dom", f"{page}/{parent.info.run_id}/artifacts/report/children.md")
-    assert child.info.run_id in table and "test_multistep_rel_err" in table
+    needles = (child.info.run_id, "test_multistep_rel_err")
+    table = _rendered(f"{page}/{parent.info.run_id}/artifacts/report/children.md", *needles)
+    assert all(n in table for n in needles)
     shot = tmp_path / "run_page.png"
     _chromium(f"--screenshot={shot}", figure)
     pixels = mpimg.imread(shot)
