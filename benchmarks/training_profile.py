@@ -1,7 +1,7 @@
 """Where a deepDMD training step's time goes, and the training time to a test-error target of
 training variants run side by side (same seed, same data, the job's own `fit_deepdmd`:
 validation every epoch, checkpoints, early stopping, the cosine schedule; with
-``trainer.loop=plain`` the job's plain loop, `fit_batched` with one member).
+``trainer.loop=plain`` the job's plain loop, `fit_grouped` with one member).
 
     python benchmarks/training_profile.py profile [OVERRIDE ...]
     python benchmarks/training_profile.py race [--target 0.05] [--rounds 2] \\
@@ -34,9 +34,8 @@ from ssprog.config.validate import estimator_node, validate
 from ssprog.data.datamodule import TrajectoryDataModule
 from ssprog.data.trajectories import Standardizer
 from ssprog.evaluation import relative_errors
-from ssprog.models.contract import TrainingSetup
 from ssprog.stages.data import prepare_data
-from ssprog.stages.ensemble import fit_batched
+from ssprog.training.ensemble import fit_grouped
 from ssprog.training.fit import fit_deepdmd
 
 SPEED = "trainer.tensor_batches=true,trainer.reuse_lifts=true"
@@ -60,16 +59,21 @@ class Clock(L.Callback):
     def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self.t0 = time.perf_counter()
 
-    def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+    def record(self, epochs: int, net: Any) -> bool:
+        """The test error of ``net`` after ``epochs``, its time left out; True once on target."""
         t = time.perf_counter()
-        km = pl_module.net.to_koopman(self.xs, self.us)
+        km = net.to_koopman(self.xs, self.us)
         err = relative_errors(km.predict(self.test.X[:, 0], self.test.U), self.test.X).mean()
-        point = (trainer.current_epoch + 1, t - self.t0 - self.excluded, float(err))
+        point = (epochs, t - self.t0 - self.excluded, float(err))
         self.curve.append(point)
         if err <= self.target and self.hit is None:
             self.hit = point
-            trainer.should_stop = True
         self.excluded += time.perf_counter() - t
+        return self.hit is not None
+
+    def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if self.record(trainer.current_epoch + 1, pl_module.net):
+            trainer.should_stop = True
 
 
 def _setup(overrides: Sequence[str], seed: int) -> dict[str, Any]:
@@ -80,9 +84,8 @@ def _setup(overrides: Sequence[str], seed: int) -> dict[str, Any]:
     d = prepare_data(v.data_source, v.system, cfg.dataset.n_val, cfg.dataset.n_test, seed)
     train, val, test, xs, us = d.train, d.val, d.test, d.x_scaler, d.u_scaler
     net = instantiate(estimator_node(cfg.model), _convert_="all")
+    net.prepare(train, xs, us, v.system)
     trainer = OmegaConf.to_container(cfg.trainer, resolve=True)
-    if trainer.get("loop") != "plain":  # the plain loop's `fit_batched` prepares the net
-        net.prepare(train, xs, us, v.system)
     dm = TrajectoryDataModule(
         train,
         val,
@@ -98,38 +101,24 @@ def _setup(overrides: Sequence[str], seed: int) -> dict[str, Any]:
     return dict(cfg=cfg, v=v, net=net, dm=dm, data=d, test=test, xs=xs, us=us, trainer=trainer)
 
 
-class PlainClock(Clock):
-    """`Clock` for ``trainer.loop=plain``: `fit_grouped`'s ``stop_when``."""
-
-    def __init__(self, net: Any, *args: Any) -> None:
-        super().__init__(*args)
-        self.net, self.t0 = net, time.perf_counter()
-
-    def __call__(self, epochs: int) -> bool:
-        t = time.perf_counter()
-        km = self.net.to_koopman(self.xs, self.us)
-        err = relative_errors(km.predict(self.test.X[:, 0], self.test.U), self.test.X).mean()
-        point = (epochs, t - self.t0 - self.excluded, float(err))
-        self.curve.append(point)
-        if err <= self.target and self.hit is None:
-            self.hit = point
-        self.excluded += time.perf_counter() - t
-        return self.hit is not None
-
-
 def race_plain(s: dict[str, Any], seed: int, target: float) -> Clock:
-    """One ``trainer.loop=plain`` variant, as the job trains it (`fit_batched`, K = 1)."""
-    v, cfg = s["v"], s["cfg"]
-    clock = PlainClock(s["net"], s["test"], s["xs"], s["us"], target)
-    setup = TrainingSetup(
-        optimizer=v.optimizer,
-        scheduler=v.scheduler,
-        trainer={**s["trainer"], "accelerator": "cpu"},
-        batch_size=cfg.dataset.batch_size,
-        seed=seed,
-        ckpt_dir=None,
+    """One ``trainer.loop=plain`` variant, in the job's plain loop (`fit_grouped`, K = 1)."""
+    net, d = s["net"], s["data"]
+    clock = Clock(s["test"], s["xs"], s["us"], target)
+    clock.t0 = time.perf_counter()
+    fit_grouped(
+        [net],
+        [d.train],
+        d.val,
+        s["xs"],
+        s["us"],
+        s["v"].optimizer,
+        s["v"].scheduler,
+        {**s["trainer"], "accelerator": "cpu"},
+        s["cfg"].dataset.batch_size,
+        [seed],
+        stop_when=lambda epochs: clock.record(epochs, net),
     )
-    fit_batched([s["net"]], [s["data"]], v.system, setup, [seed], stop_when=clock)
     return clock
 
 

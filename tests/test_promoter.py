@@ -202,7 +202,8 @@ def test_tiny_pipeline_on_the_corrected_model_reports_a_regret(store, tmp_path, 
     cfg = compose_config([*PROMOTER_TINY, f"tracking.tracking_uri={store}", f"trainer.loop={loop}"])
     with caplog.at_level(logging.INFO, logger="ssprog"):
         run_job(cfg)
-    assert "trained by Lightning" not in caplog.text
+    if loop == "plain":  # trained in the plain loop, not handed back to Lightning
+        assert "trained by Lightning" not in caplog.text
     client = mlflow.MlflowClient(store)
     (run,) = client.search_runs([client.get_experiment_by_name("ssprog").experiment_id])
     assert run.info.status == "FINISHED"

@@ -62,6 +62,26 @@ def input_box(v: torch.Tensor) -> torch.Tensor:
     return torch.cat([v[:, 0], corners.reshape(-1, v.shape[-1])])
 
 
+def rest_gap(
+    A: torch.Tensor,
+    drive: torch.Tensor,
+    z: torch.Tensor,
+    P: torch.Tensor | None = None,
+    psi_z: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Mean squared gap between the lifted steady states psi = A psi + drive (A (R, nL, nL),
+    drive (R, nL)) and the rest states z (R, n); with the conserved projector P, (I - P) of
+    that balance and P psi = P psi_x(z) (``psi_z``: the rest states' own totals)."""
+    eye = torch.eye(A.shape[-1], dtype=drive.dtype, device=drive.device)
+    M = eye - A
+    if P is not None:
+        P = P.to(drive.dtype)
+        M = (eye - P) @ M + P
+        drive = drive - drive @ P + psi_z @ P
+    psi = torch.linalg.solve(M, drive.unsqueeze(-1)).squeeze(-1)
+    return (psi[:, : z.shape[-1]] - z).pow(2).mean()
+
+
 def _checked_options(
     mixed: str,
     horizon: int,
@@ -265,15 +285,9 @@ class DeepKoopman(nn.Module):
         if getattr(self, "rest_z", None) is None:
             raise RuntimeError("model.rest_weight > 0 but set_rest_states was never called")
         z, v = self.rest_z, self.rest_v
-        rhs = self.psi_u(v) @ self.Ku.T
-        eye = torch.eye(self.nl, dtype=rhs.dtype)
-        M = eye - self.raw_transition(v)
-        if self.conserve:
-            P = self._projector(rhs.dtype)
-            M = (eye - P) @ M + P
-            rhs = rhs - rhs @ P + self.psi_x(z) @ P
-        psi = torch.linalg.solve(M, rhs.unsqueeze(-1)).squeeze(-1)
-        return (psi[:, : self.n_states] - z).pow(2).mean()
+        P = self._projector(self.Kx.dtype) if self.conserve else None
+        psi_z = self.psi_x(z) if self.conserve else None
+        return rest_gap(self.raw_transition(v), self.psi_u(v) @ self.Ku.T, z, P, psi_z)
 
     def _projector(self, dtype: torch.dtype = torch.float64) -> torch.Tensor:
         P = self.conserved_projector

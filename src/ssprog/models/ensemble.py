@@ -27,7 +27,7 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from ssprog.models.deepdmd import DeepKoopman, input_box, spectral_bound
+from ssprog.models.deepdmd import DeepKoopman, input_box, rest_gap, spectral_bound
 from ssprog.models.koopman import mixed_features
 
 #: the mixed forms `GroupedDeepKoopman` takes
@@ -323,19 +323,14 @@ class GroupedDeepKoopman(nn.Module):
         additive form: A = Kx)."""
         out = []
         nl = self.Kx.shape[-1]
+        P = self.projector if self.conserve else None
         for k, m in enumerate(self.members):
             if getattr(m, "rest_z", None) is None:
                 raise RuntimeError("model.rest_weight > 0 but set_rest_states was never called")
             z, v = (t.to(self.Kx.device) for t in (m.rest_z, m.rest_v))
-            rhs = self.psi_u(v[:, None])[k, :, 0] @ self.Ku[k].T
-            eye = torch.eye(nl, dtype=rhs.dtype, device=rhs.device)
-            M = eye - self.Kx[k].expand(len(v), nl, nl)
-            if self.conserve:
-                P = self.projector.to(rhs.dtype)
-                M = (eye - P) @ M + P
-                rhs = rhs - rhs @ P + self.psi_x(z[:, None])[k, :, 0] @ P
-            psi = torch.linalg.solve(M, rhs.unsqueeze(-1)).squeeze(-1)
-            out.append((psi[:, : self.n_states] - z).pow(2).mean())
+            drive = self.psi_u(v[:, None])[k, :, 0] @ self.Ku[k].T
+            psi_z = self.psi_x(z[:, None])[k, :, 0] if self.conserve else None
+            out.append(rest_gap(self.Kx[k].expand(len(v), nl, nl), drive, z, P, psi_z))
         return torch.stack(out)
 
     def losses(self, z: torch.Tensor, v: torch.Tensor) -> torch.Tensor:

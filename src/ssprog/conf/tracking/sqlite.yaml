@@ -14,6 +14,6 @@ log_model: true
 # copy the last checkpoint into the run every N epochs, so that even a SIGKILL or an
 # out-of-memory kill leaves one to resume from (0: only when training ends)
 checkpoint_every_n_epochs: 1
-# false: no figures are drawn or logged (a sweep of many jobs: ~1 s of drawing each); every
-# number, table and file other than the PNGs is the same
+# false: no figures are drawn or logged (large sweeps: drawing is much of a small job's time);
+# every number, table and file other than the PNGs is the same
 figures: true
