@@ -21,6 +21,7 @@ from ssprog.data.measured import write_trajectories_csv
 from ssprog.loop.cli import with_loop_group
 from ssprog.loop.run import run_loop
 from ssprog.loop.settings import loop_key, loop_settings
+from ssprog.simulate import rk4, simulate
 from ssprog.stages import design
 from ssprog.systems import IFFL
 
@@ -66,6 +67,17 @@ def test_experiments_start_at_x0_and_grow_only_the_training_part():
     assert p1.split.val.tolist() == p0.split.val.tolist()  # held-out part never grows
     assert p1.split.test.tolist() == p0.split.test.tolist()
     assert np.array_equal(p1.test.X, p0.test.X)
+
+
+def test_experiments_are_simulated_with_the_systems_integrator():
+    box = {"input_low": [0.0, 0.0], "input_high": [10.0, 10.0], "x0": [0.0] * 5}
+    u = np.array([[1.0, 2.0], [3.0, 4.0]])
+    bdf = IFFL(**box, integrator="bdf")
+    new = design.experiments(bdf, u, 6)
+    x0 = np.zeros((2, 5))
+    assert np.array_equal(new.X, simulate(bdf, x0, u, 5))  # the stiff path, not RK4
+    assert not np.array_equal(new.X, rk4(bdf, x0, u, 5))
+    assert np.allclose(new.X, rk4(bdf, x0, u, 5, substeps=20), rtol=1e-5, atol=1e-8)
 
 
 def test_baselines_add_the_same_count_inside_the_box():

@@ -90,13 +90,15 @@ def table(df: pd.DataFrame) -> str:
     return "\n".join(out) + "\n"
 
 
-def figure(df: pd.DataFrame, path: Path) -> None:
+def figure(
+    df: pd.DataFrame, path: Path, objective: str = "x3 regret of u* on the true IFFL"
+) -> None:
     """Regret and steady-state error vs experiments: seed mean, band over the seeds."""
     from ssprog.plotting import plt
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), layout="constrained")
     for ax, col, title in (
-        (axes[0], "regret", "x3 regret of u* on the true IFFL"),
+        (axes[0], "regret", objective),
         (axes[1], "ss_err", "model's steady-state rel. error at u*"),
     ):
         for s, d in df.groupby("strategy"):
@@ -120,6 +122,11 @@ def main() -> None:
         "--strategies", nargs="+", help=f"default: {list(STRATEGIES)} (--report-only: all)"
     )
     p.add_argument("--report-only", action="store_true", help="table + figure of --results")
+    p.add_argument(
+        "--title",
+        default="x3 regret of u* on the true IFFL",
+        help="the regret panel's title (e.g. 'x6 regret of u* on the true promoter')",
+    )
     p.add_argument(
         "--set", nargs="*", default=[], help="more overrides, e.g. loop.explore_radius=0.1"
     )
@@ -148,7 +155,7 @@ def main() -> None:
         strategies = tuple(a.strategies or STRATEGIES)
         df = run(a.seeds or [0], a.store, strategies, a.results[0], a.set, a.label)
     (HERE / f"table{a.suffix}.md").write_text(table(df))
-    figure(df, HERE / f"regret_vs_experiments{a.suffix}.png")
+    figure(df, HERE / f"regret_vs_experiments{a.suffix}.png", a.title)
     print(table(df))
 
 

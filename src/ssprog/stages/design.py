@@ -14,7 +14,7 @@ from ssprog.data.trajectories import Split, Standardizer, TrajectoryData, split_
 from ssprog.models.koopman import KoopmanModel
 from ssprog.programming.objectives import Objective
 from ssprog.programming.robust import EnsembleSteadyStateMap
-from ssprog.simulate import rk4
+from ssprog.simulate import simulate
 from ssprog.stages.data import PreparedData
 from ssprog.stages.program import ProgramSettings, steady_state_map
 from ssprog.systems.base import System
@@ -28,10 +28,11 @@ def experiments(
     system: System, inputs: np.ndarray, n_steps: int, substeps: int = 1
 ) -> TrajectoryData:
     """The true system from ``system.x0`` under each constant input (k, m), ``n_steps`` samples
-    each (RK4 with ``substeps``, more where the system sets ``max_step``)."""
+    each, simulated as the training data are (``system.integrator``; RK4 with ``substeps``,
+    more where the system sets ``max_step``)."""
     u = np.asarray(inputs, float).reshape(-1, system.n_inputs)
     x0 = np.repeat(np.asarray(system.x0, float)[None], len(u), axis=0)
-    X = rk4(system, x0, u, n_steps - 1, substeps=substeps)
+    X = simulate(system, x0, u, n_steps - 1, substeps=substeps)
     U = np.repeat(u[:, None], n_steps - 1, axis=1)
     return TrajectoryData(X, U, system.dt, system.state_names, system.input_names)
 
