@@ -48,6 +48,10 @@ DELIBERATE: dict[tuple[str, str], str] = {
         "IFFL and promoter YAMLs choose root solving, which finds the same true optimum ~10x "
         "sooner (benchmarks/README.md)"
     ),
+    ("ssprog.systems.base.System", "integrator"): (
+        "a system built in code simulates with RK4; the promoter YAML chooses bdf (stiff: "
+        "its data ~100x sooner at 6.7e-8 from RK4, benchmarks/README.md)"
+    ),
     ("torch.optim.adam.Adam", "lr"): (
         "torch's default (1e-3) is torch's; the project's step, tuned on the IFFL, is 1e-2"
     ),

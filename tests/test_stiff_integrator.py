@@ -151,6 +151,16 @@ def test_unknown_integrator_is_refused_naming_the_key():
         validate(compose_config(["system.integrator=euler"]))
 
 
-@pytest.mark.parametrize("overrides", [[], ["experiment=promoter"]])
-def test_presets_keep_rk4(overrides):
-    assert compose_config(overrides).system.integrator == "rk4"
+@pytest.mark.parametrize(
+    ("overrides", "integrator"),
+    [([], "rk4"), (["system=combinatorial_promoter"], "bdf"), (["experiment=promoter"], "bdf")],
+)
+def test_rk4_stays_the_iffl_default_and_the_promoter_simulates_with_bdf(overrides, integrator):
+    assert compose_config(overrides).system.integrator == integrator
+
+
+@pytest.mark.parametrize("method", ["bdf", "radau"])
+def test_no_trajectories_give_an_empty_result(method):
+    system = IFFL(input_low=0.0, input_high=10.0)
+    out = stiff(system, np.empty((0, 5)), np.empty((0, 2)), 3, method=method)
+    assert out.shape == (0, 4, 5)

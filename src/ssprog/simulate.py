@@ -138,7 +138,7 @@ def stiff(
     N, n = x.shape
     out = np.empty((N, n_steps + 1, n))
     out[:, 0] = x
-    if n_steps == 0:
+    if n_steps == 0 or N == 0:  # nothing to solve (solve_ivp cannot take an empty state)
         return out
     if callable(u):
         pieces = [(0, n_steps, u)]

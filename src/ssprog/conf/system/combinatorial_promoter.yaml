@@ -40,8 +40,9 @@ x0: [1.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0]
 # predicted steady state outside is flagged in programming.json and the summary
 state_bounds: null
 # how the data generators simulate: rk4 (fixed steps of at most max_step) | bdf | radau
-# (scipy's adaptive implicit methods, for stiff systems; see benchmarks/README.md)
-integrator: rk4
+# (scipy's adaptive implicit methods, for stiff systems). bdf: the preset's data in ~3 s
+# against ~280 s with rk4, 6.7e-8 apart; measured: see benchmarks/README.md
+integrator: bdf
 # how the verification finds true steady states: simulate (RK4 until at rest) | root
 # (settle_time of simulation with the integrator, then Newton on f(x, u) = 0, taken where the
 # root attracts and the trajectory heads to it; see benchmarks/README.md); settle_time null: 10 dt
