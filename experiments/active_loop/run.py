@@ -108,7 +108,7 @@ def figure(
             ax.fill_between(n, g.min().clip(lower=1e-5), g.max().clip(lower=1e-5), alpha=0.2)
         ax.set_yscale("log")
         ax.set_xlabel("experiments added")
-        ax.set_ylabel(f"{col.replace('_', ' ')} (seed mean; band: min-max)")
+        ax.set_ylabel(f"{col.replace('_', ' ')} (seed mean; band: min-max; 0 drawn at 1e-5)")
         ax.set_title(title)
     axes[0].legend()
     fig.savefig(path, dpi=110)
