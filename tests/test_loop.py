@@ -19,6 +19,7 @@ from ssprog.config.validate import ConfigError, validate
 from ssprog.data import step_inputs
 from ssprog.data.measured import write_trajectories_csv
 from ssprog.loop.cli import with_loop_group
+from ssprog.loop.report import objective_error
 from ssprog.loop.run import run_loop
 from ssprog.loop.settings import loop_key, loop_settings
 from ssprog.simulate import rk4, simulate
@@ -78,6 +79,12 @@ def test_experiments_are_simulated_with_the_systems_integrator():
     assert np.array_equal(new.X, simulate(bdf, x0, u, 5))  # the stiff path, not RK4
     assert not np.array_equal(new.X, rk4(bdf, x0, u, 5))
     assert np.allclose(new.X, rk4(bdf, x0, u, 5, substeps=20), rtol=1e-5, atol=1e-8)
+
+
+def test_objective_error_is_relative_and_nan_where_undefined():
+    assert objective_error(1.1, 1.0) == pytest.approx(0.1)
+    assert objective_error(-0.5, -1.0) == pytest.approx(0.5)
+    assert all(np.isnan(objective_error(*a)) for a in [(1.0, 0.0), (np.nan, 1.0), (1.0, np.inf)])
 
 
 def test_baselines_add_the_same_count_inside_the_box():
@@ -177,6 +184,11 @@ def test_each_round_adds_one_plus_explore_experiments(store, strategy, explore):
     assert all(
         {"regret", "u_star_interval_rel_width", "loop_n_train"} <= set(k.data.metrics) for k in kids
     )
+    by_round = {int(k.data.tags["loop_round"]): k.data.metrics for k in kids}
+    for row in res.rows:  # the model's error in the objective at u*, from the round's metrics
+        m = by_round[row.round]
+        want = abs(m["predicted_objective"] - m["true_objective_at_u_star"])
+        assert row.obj_err == pytest.approx(want / abs(m["true_objective_at_u_star"]))
 
 
 @pytest.mark.slow

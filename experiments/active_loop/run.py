@@ -73,18 +73,22 @@ def run(
 
 
 def table(df: pd.DataFrame) -> str:
-    """Mean [min, max] over the seeds of the regret and the steady-state error, per round."""
+    """Mean [min, max] over the seeds of the regret and the steady-state error (and the mean
+    objective error at u*, where the rows have it), per round."""
     g = df.groupby(["round", "strategy"])
+    obj = "obj_err" in df  # rows written since the loop's rows carry the objective error
     out = [
         "| round | experiments | strategy | seeds | regret mean [min, max] | "
-        "ss err at u* mean [min, max] | interval width mean |",
-        "|---|---|---|---|---|---|---|",
+        + ("objective error at u* mean | " if obj else "")
+        + "ss err at u* mean [min, max] | interval width mean |",
+        "|---|---|---|---|---|---|---|" + ("---|" if obj else ""),
     ]
     for (r, s), d in g:
         out.append(
             f"| {r} | {int(d.n_experiments.iloc[0])} | {s} | {len(d)} | "
             f"{d.regret.mean():.3%} [{d.regret.min():.3%}, {d.regret.max():.3%}] | "
-            f"{d.ss_err.mean():.2%} [{d.ss_err.min():.2%}, {d.ss_err.max():.2%}] | "
+            + (f"{d.obj_err.mean():.2%} | " if obj else "")
+            + f"{d.ss_err.mean():.2%} [{d.ss_err.min():.2%}, {d.ss_err.max():.2%}] | "
             f"{d.width.mean():.2%} |"
         )
     return "\n".join(out) + "\n"

@@ -24,7 +24,8 @@ COLUMNS = {
 
 @dataclass(frozen=True)
 class Row:
-    """One round: its data sizes, the job's regret, steady-state error and interval width."""
+    """One round: its data sizes, the job's regret, steady-state error (all states), interval
+    width and the model's relative error in the objective at u* (``obj_err``)."""
 
     round: int
     n_experiments: int
@@ -34,6 +35,14 @@ class Row:
     width: float
     u_star: str
     run_id: str
+    obj_err: float = math.nan
+
+
+def objective_error(predicted: float, true: float) -> float:
+    """|predicted - true| / |true| (NaN where either is missing or the true value is 0)."""
+    if not (math.isfinite(predicted) and math.isfinite(true)) or true == 0:
+        return math.nan
+    return abs(predicted - true) / abs(true)
 
 
 def row_of(run: Run, round_: int) -> Row:
@@ -50,41 +59,53 @@ def row_of(run: Run, round_: int) -> Row:
         get["width"],
         "(" + ", ".join(f"{x:.4g}" for x in u) + ")",
         run.info.run_id,
+        objective_error(
+            m.get("predicted_objective", math.nan), m.get("true_objective_at_u_star", math.nan)
+        ),
     )
 
 
 def markdown(rows: list[Row]) -> str:
     """The rows as a markdown table."""
-    head = "| round | experiments | n_train | regret | ss err at u* | interval width | u* |"
-    lines = [head, "|---|---|---|---|---|---|---|"]
+    head = (
+        "| round | experiments | n_train | regret | objective error at u* | ss err at u* | "
+        "interval width | u* |"
+    )
+    lines = [head, "|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(
             f"| {r.round} | {r.n_experiments} | {r.n_train} | {r.regret:.4%} | "
-            f"{r.ss_err:.3%} | {r.width:.3%} | {r.u_star} |"
+            f"{r.obj_err:.3%} | {r.ss_err:.3%} | {r.width:.3%} | {r.u_star} |"
         )
     return "\n".join(lines) + "\n"
 
 
 def figure(rows: list[Row], path: Path) -> None:
-    """Regret and steady-state error at u* against the experiments added."""
+    """Regret, and the model's errors at u* (objective, all states), against the experiments
+    added."""
     from ssprog.plotting import plt
 
     n = [r.n_experiments for r in rows]
     fig, ax = plt.subplots(1, 2, figsize=(9, 3.5), layout="constrained")
-    for a, vals, name, label in (
-        (ax[0], [r.regret for r in rows], "regret of u* on the true system", "regret"),
+    panels = (
+        (ax[0], {"regret": [r.regret for r in rows]}, "regret of u* on the true system"),
         (
             ax[1],
-            [r.ss_err for r in rows],
-            "model's steady-state error at u*",
-            "relative error",
+            {
+                "objective": [r.obj_err for r in rows],
+                "all states": [r.ss_err for r in rows],
+            },
+            "model's relative error at u*",
         ),
-    ):
-        a.plot(n, [max(v, 1e-6) for v in vals], "o-")
+    )
+    for a, curves, name in panels:
+        for label, vals in curves.items():
+            a.plot(n, [max(v, 1e-6) for v in vals], "o-", label=label)
         a.set_yscale("log")
         a.set_xlabel("experiments added")
-        a.set_ylabel(f"{label} (log scale, floor 1e-6)")
+        a.set_ylabel("log scale, floor 1e-6")
         a.set_title(name)
+    ax[1].legend()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
