@@ -54,6 +54,13 @@ def spectral_bound(A: torch.Tensor, squarings: int = 6) -> torch.Tensor:
     return scale * torch.exp(log_norm / 2**squarings)
 
 
+def class_radius(Kx: torch.Tensor, basis: torch.Tensor | None = None) -> torch.Tensor:
+    """The exact spectral radius of Kx (..., nL, nL), of N^T Kx N on the conservation class
+    where an orthonormal ``basis`` N (nL, nL - r) is given: (...)."""
+    A = Kx if basis is None else basis.to(Kx.dtype).T @ Kx @ basis.to(Kx.dtype)
+    return torch.linalg.eigvals(A).abs().amax(-1)
+
+
 def input_box(v: torch.Tensor) -> torch.Tensor:
     """The inputs of a batch of windows (B, H, m) and the corners of their bounding box."""
     flat = v.reshape(-1, v.shape[-1])
@@ -453,11 +460,7 @@ class DeepKoopman(nn.Module):
                     spectral_bound(self.transition(input_box(v))) - self.stability_radius
                 )
             else:  # one matrix, Kx (N^T Kx N on the class): its exact spectral radius
-                A = self.Kx
-                if self.conserve:
-                    N = self.class_basis().to(A.dtype)
-                    A = N.T @ A @ N
-                rho = torch.linalg.eigvals(A).abs().max()
+                rho = class_radius(self.Kx, self.class_basis() if self.conserve else None)
                 excess = torch.relu(rho - self.stability_radius)
             # linear: an exact penalty (a large enough weight keeps rho <= radius exactly);
             # squared: smooth, but the optimum always leaves an O(1/weight) violation

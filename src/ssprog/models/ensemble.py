@@ -27,7 +27,13 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-from ssprog.models.deepdmd import DeepKoopman, input_box, rest_gap, spectral_bound
+from ssprog.models.deepdmd import (
+    DeepKoopman,
+    class_radius,
+    input_box,
+    rest_gap,
+    spectral_bound,
+)
 from ssprog.models.koopman import mixed_features
 
 #: the mixed forms `GroupedDeepKoopman` takes
@@ -295,11 +301,7 @@ class GroupedDeepKoopman(nn.Module):
                 boxes = torch.stack([input_box(b) for b in vk])  # (K, N, m)
                 rho = spectral_bound(self.transitions(boxes))  # (K, N)
             else:  # Kx (N^T Kx N on the class): its exact spectral radius
-                A = self.Kx
-                if self.conserve:
-                    N = self.class_basis.to(A.dtype)
-                    A = N.T @ A @ N
-                rho = torch.linalg.eigvals(A).abs().amax(-1)[:, None]
+                rho = class_radius(self.Kx, self.class_basis if self.conserve else None)[:, None]
             excess = torch.relu(rho - self.stability_radius)
             excess = excess if self.stability_penalty == "linear" else excess.pow(2)
             terms["stability"] = excess.mean(1)
