@@ -11,7 +11,8 @@ validation every epoch, checkpoints, early stopping, the cosine schedule; with
 (``--rounds 2``: cancels a linear drift of the machine's speed), stopping each at the first
 epoch whose 99-step test error (float64 `KoopmanModel`, as the job evaluates it) is below
 ``--target``; the evaluation's own time is left out of the clock. Trailing overrides apply to
-every variant (e.g. ``experiment=sep_ux``). One torch thread.
+every variant (e.g. ``experiment=sep_ux``). One torch thread unless a variant sets
+``torch_threads``.
 """
 
 from __future__ import annotations
@@ -80,6 +81,7 @@ def _setup(overrides: Sequence[str], seed: int) -> dict[str, Any]:
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         cfg = compose("config", overrides=[f"seed={seed}", *overrides])
     v = validate(cfg)
+    torch.set_num_threads(cfg.torch_threads or 1)  # a variant may set torch_threads
     L.seed_everything(seed, verbose=False)
     d = prepare_data(v.data_source, v.system, cfg.dataset.n_val, cfg.dataset.n_test, seed)
     train, val, test, xs, us = d.train, d.val, d.test, d.x_scaler, d.u_scaler
