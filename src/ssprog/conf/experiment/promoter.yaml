@@ -36,10 +36,12 @@ model:
   # fit the class steady state to the data's rest states; measured: see experiments/paper/README.md
   rest_weight: 1.0
 optimizer:
-  lr: 3e-3  # the preset's step; measured: see experiments/paper/README.md
+  lr: 1e-2  # with clipped gradients; measured: see experiments/paper/README.md
 trainer:
-  # a bounded budget on a shared CPU; measured: see experiments/paper/README.md
-  max_epochs: 40
+  # 15 epochs of clipped steps in the plain loop; measured: see experiments/paper/README.md
+  max_epochs: 15
+  gradient_clip_val: 1.0
+  loop: plain
   max_time: "00:00:20:00"
   early_stopping_patience: 15
 # Alternatives (other dt, horizon, models, data designs): see experiments/paper/README.md
