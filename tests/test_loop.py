@@ -70,6 +70,19 @@ def test_experiments_start_at_x0_and_grow_only_the_training_part():
     assert np.array_equal(p1.test.X, p0.test.X)
 
 
+def test_an_experiment_in_segments_is_one_long_run_cut_into_consecutive_trajectories():
+    system, u = _iffl(), np.array([[1.0, 2.0], [3.0, 4.0]])
+    one = design.experiments(system, u, 6, substeps=2)
+    seg = design.experiments(system, u, 6, substeps=2, segments=3)
+    assert seg.X.shape == (6, 6, 5) and seg.U.shape == (6, 5, 2)
+    long = simulate(system, np.zeros((2, 5)), u, 15, substeps=2)
+    for j in range(2):  # experiment j: trajectories 3j, 3j+1, 3j+2
+        parts = seg.X[3 * j : 3 * j + 3]
+        assert np.array_equal(parts[0], one.X[j])  # the first segment is the 1-segment record
+        assert np.array_equal(np.concatenate([parts[0], parts[1, 1:], parts[2, 1:]]), long[j])
+        assert np.all(seg.U[3 * j : 3 * j + 3] == u[j])
+
+
 def test_experiments_are_simulated_with_the_systems_integrator():
     box = {"input_low": [0.0, 0.0], "input_high": [10.0, 10.0], "x0": [0.0] * 5}
     u = np.array([[1.0, 2.0], [3.0, 4.0]])
@@ -134,6 +147,7 @@ def test_the_loop_app_selects_the_loop_group():
         ("loop.initial_trajectories=0", "loop.initial_trajectories"),
         ("loop.n_test=0", "loop.n_test"),
         ("loop.n_candidates=0", "loop.n_candidates"),
+        ("loop.experiment_segments=0", "loop.experiment_segments"),
         ("loop.next=/no/such/folder/next.csv", "loop.next"),
         ("model.ensemble=1", "model.ensemble"),
     ],
@@ -154,25 +168,35 @@ def test_the_loop_key_ignores_what_does_not_change_the_rounds():
     a = compose_config(FAST)
     same = [["loop.resume=abc"], ["loop.max_rounds=7"], ["loop.tol=0.5"], ["torch_threads=2"]]
     assert all(loop_key(compose_config([*FAST, *ov])) == loop_key(a) for ov in same)
-    for ov in (["seed=1"], ["loop.explore=2"], ["model.ensemble=3"]):
+    assert loop_key(compose_config([*FAST, "loop.experiment_segments=1"])) == loop_key(a)
+    for ov in (
+        ["seed=1"],
+        ["loop.explore=2"],
+        ["model.ensemble=3"],
+        ["loop.experiment_segments=2"],
+    ):
         assert loop_key(compose_config([*FAST, *ov])) != loop_key(a)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("strategy, explore", [("program", 1), ("random", 1), ("sobol", 0)])
-def test_each_round_adds_one_plus_explore_experiments(store, strategy, explore):
+@pytest.mark.parametrize(
+    "strategy, explore, segments", [("program", 1, 1), ("random", 1, 1), ("sobol", 0, 2)]
+)
+def test_each_round_adds_one_plus_explore_experiments(store, strategy, explore, segments):
     cfg = compose_config(
         [
             *FAST,
             f"tracking.tracking_uri={store}",
             f"loop.strategy={strategy}",
             f"loop.explore={explore}",
+            f"loop.experiment_segments={segments}",
         ]
     )
     res = run_loop(cfg)
     assert res.stop == "max_rounds" and len(res.rows) == 2
     assert [r.n_experiments for r in res.rows] == [0, 1 + explore]
-    assert res.rows[1].n_train == res.rows[0].n_train + 1 + explore == 4 + 1 + explore
+    grown = (1 + explore) * segments  # every experiment's segments join the training part
+    assert res.rows[1].n_train == res.rows[0].n_train + grown == 4 + grown
     client = mlflow.MlflowClient(store)
     parent = client.get_run(res.parent)
     assert parent.info.status == "FINISHED" and parent.data.tags["loop_stop"] == "max_rounds"

@@ -97,14 +97,18 @@ def table(df: pd.DataFrame) -> str:
 def figure(
     df: pd.DataFrame, path: Path, objective: str = "x3 regret of u* on the true IFFL"
 ) -> None:
-    """Regret and steady-state error vs experiments: seed mean, band over the seeds."""
+    """Regret, the model's error in the objective at u* (where the rows carry it) and its
+    steady-state error over all states vs experiments: seed mean, band over the seeds."""
+    from textwrap import fill
+
     from ssprog.plotting import plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), layout="constrained")
-    for ax, col, title in (
-        (axes[0], "regret", objective),
-        (axes[1], "ss_err", "model's steady-state rel. error at u*"),
-    ):
+    panels = [("regret", f"{objective} (0 drawn at 1e-5)")]
+    if "obj_err" in df:
+        panels.append(("obj_err", "model's relative error in the objective at u*"))
+    panels.append(("ss_err", "model's steady-state relative error at u* (all states)"))
+    fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 3.8), layout="constrained")
+    for ax, (col, title) in zip(axes, panels, strict=True):
         for s, d in df.groupby("strategy"):
             g = d.groupby("n_experiments")[col]
             n = g.mean().index
@@ -112,8 +116,8 @@ def figure(
             ax.fill_between(n, g.min().clip(lower=1e-5), g.max().clip(lower=1e-5), alpha=0.2)
         ax.set_yscale("log")
         ax.set_xlabel("experiments added")
-        ax.set_ylabel(f"{col.replace('_', ' ')} (seed mean; band: min-max; 0 drawn at 1e-5)")
-        ax.set_title(title)
+        ax.set_ylabel("seed mean (band: min-max over the seeds)")
+        ax.set_title(fill(title, 48), fontsize=10)
     axes[0].legend()
     fig.savefig(path, dpi=110)
 

@@ -11,7 +11,7 @@ from ssprog.models.koopman import KoopmanModel
 from ssprog.programming.objectives import Objective, Ratio, TargetPoint, TargetState
 from ssprog.programming.sampling import grid_points
 from ssprog.programming.spec import ProgramSpec
-from ssprog.simulate import rk4
+from ssprog.simulate import simulate
 from ssprog.stages.data import PreparedData
 from ssprog.stages.evaluate import Evaluation
 from ssprog.stages.program import Programmed
@@ -120,7 +120,7 @@ def program_figures(
     landscapes, true and predicted, with the training inputs ``u_train`` (one per trajectory)."""
     u_star, u_rand, x0 = programmed.u_star, verified.u_random, system.x0
     n_fig = max(int(np.ceil(min(settings.max_time, 60.0) / system.dt)), 10)
-    traj = rk4(
+    traj = simulate(  # with the system's integrator, as its data
         system,
         np.broadcast_to(x0, (len(u_rand) + 1, system.n_states)),
         np.vstack([u_star, u_rand]),

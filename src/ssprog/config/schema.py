@@ -401,6 +401,9 @@ class LoopConfig:
     explore_radius: float = 0.1  # explore within this fraction of each input's range of u*
     strategy: str = "program"  # program | random | sobol: where the new experiments go
     n_candidates: int = 256  # scrambled-Sobol candidate inputs scored by the members' spread
+    # an experiment runs this many times the generator's n_steps samples (until it settles),
+    # recorded as that many consecutive trajectories of n_steps samples
+    experiment_segments: int = 1
     next: str | None = None  # CSV path: write the next design there and stop (measured data)
     n_val: int = 5  # fixed held-out trajectories, drawn once, never grown
     n_test: int = 20

@@ -108,7 +108,9 @@ def _rounds(lp: Loop) -> str:
     for r in range(s.max_rounds):
         data = lp.base
         if len(tried):
-            new = design.experiments(system, tried, gen.n_steps, gen.get("substeps", 1))
+            new = design.experiments(
+                system, tried, gen.n_steps, gen.get("substeps", 1), s.experiment_segments
+            )
             data = design.concat(lp.base, new)
         run = done.get(r) or _run_round(lp, r, data, len(tried))
         lp.rows.append(row_of(run, r))

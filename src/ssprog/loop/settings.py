@@ -30,6 +30,7 @@ class LoopSettings:
     explore_radius: float
     strategy: str
     n_candidates: int
+    experiment_segments: int
     next: str | None
     n_val: int
     n_test: int
@@ -76,6 +77,11 @@ def loop_settings(cfg: DictConfig) -> LoopSettings:
         "n_candidates",
         f"must be >= max(explore, 1), got {s.n_candidates}",
     )
+    _require(
+        s.experiment_segments >= 1,
+        "experiment_segments",
+        f"must be >= 1, got {s.experiment_segments}",
+    )
     _require(s.n_val >= 0, "n_val", f"must be >= 0, got {s.n_val}")
     _require(s.n_test >= 1, "n_test", f"must be >= 1, got {s.n_test}")
     if s.next is not None:
@@ -113,6 +119,8 @@ def loop_key(cfg: DictConfig) -> str:
     c = OmegaConf.to_container(cfg, resolve=False)
     for group, keys in NOT_IN_KEY.items():
         c[group] = {k: v for k, v in c[group].items() if k not in keys}
+    if c["loop"].get("experiment_segments") == 1:  # the default: the keys of loops before it
+        c["loop"].pop("experiment_segments")
     for key in ("torch_threads", "hydra", "report"):  # report: how a sweep ranks its children
         c.pop(key, None)
     return hashlib.sha1(OmegaConf.to_yaml(OmegaConf.create(c)).encode()).hexdigest()[:12]

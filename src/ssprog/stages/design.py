@@ -25,15 +25,20 @@ MIN_DISTANCE = 0.01
 
 
 def experiments(
-    system: System, inputs: np.ndarray, n_steps: int, substeps: int = 1
+    system: System, inputs: np.ndarray, n_steps: int, substeps: int = 1, segments: int = 1
 ) -> TrajectoryData:
-    """The true system from ``system.x0`` under each constant input (k, m), ``n_steps`` samples
-    each, simulated as the training data are (``system.integrator``; RK4 with ``substeps``,
-    more where the system sets ``max_step``)."""
+    """The true system from ``system.x0`` under each constant input (k, m), simulated as the
+    training data are (``system.integrator``; RK4 with ``substeps``, more where the system sets
+    ``max_step``). An experiment runs ``segments`` x (``n_steps`` - 1) steps and is recorded as
+    ``segments`` trajectories of ``n_steps`` samples, each starting where the one before ended
+    (experiment j's segments are trajectories j * segments ... j * segments + segments - 1)."""
     u = np.asarray(inputs, float).reshape(-1, system.n_inputs)
     x0 = np.repeat(np.asarray(system.x0, float)[None], len(u), axis=0)
-    X = simulate(system, x0, u, n_steps - 1, substeps=substeps)
-    U = np.repeat(u[:, None], n_steps - 1, axis=1)
+    T = n_steps - 1
+    X = simulate(system, x0, u, segments * T, substeps=substeps)
+    X = np.stack([X[:, j * T : (j + 1) * T + 1] for j in range(segments)], axis=1)
+    X = X.reshape(len(u) * segments, n_steps, system.n_states)
+    U = np.repeat(np.repeat(u, segments, axis=0)[:, None], T, axis=1)
     return TrajectoryData(X, U, system.dt, system.state_names, system.input_names)
 
 

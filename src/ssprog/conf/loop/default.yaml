@@ -14,6 +14,9 @@ explore: 1
 explore_radius: 0.1  # candidates within this fraction of each input's range of u* (1: the box)
 strategy: program  # program | random | sobol (baselines: same count, random / Sobol inputs)
 n_candidates: 256
+# each experiment runs experiment_segments x n_steps samples (e.g. until a slow circuit
+# settles), recorded as that many consecutive trajectories of the generator's n_steps samples
+experiment_segments: 1
 next: null  # measured data: write the next design to this CSV and stop
 n_val: 5
 n_test: 20
