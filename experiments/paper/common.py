@@ -29,7 +29,7 @@ from ssprog.models.koopman import KoopmanModel  # noqa: E402
 from ssprog.models.serialize import load_model  # noqa: E402
 from ssprog.pipeline import run_job  # noqa: E402
 from ssprog.recorder import programming_report  # noqa: E402
-from ssprog.simulate import rk4  # noqa: E402
+from ssprog.simulate import simulate  # noqa: E402
 from ssprog.systems.base import System  # noqa: E402
 from ssprog.tracking import (  # noqa: E402
     ensure_experiment,
@@ -206,7 +206,7 @@ def target_panels(
     x0 = np.broadcast_to(system.x0, (len(u_random) + 1, system.n_states))
     facts = {}
     for ax, (name, idx, u_star) in zip(np.atleast_1d(axes), cases, strict=True):
-        traj = rk4(system, x0, np.vstack([u_star, u_random]), n_steps)[..., idx]
+        traj = simulate(system, x0, np.vstack([u_star, u_random]), n_steps)[..., idx]
         for k, y in enumerate(traj[1:]):
             ax.plot(t, y, color="0.65", lw=1, label="random inputs" if k == 0 else None)
         ax.plot(t, traj[0], "k--", lw=2.2, label=f"u* = {np.round(u_star, 3).tolist()}")
