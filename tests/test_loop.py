@@ -242,6 +242,20 @@ def test_an_interrupted_round_resumes_into_the_same_parent(store, monkeypatch):
     assert client.get_run(res.parent).info.status == "FINISHED"
 
 
+def test_segments_are_refused_for_measured_data_naming_the_key(tmp_path):
+    system = validate(compose_config(FAST)).system
+    write_trajectories_csv(step_inputs(system, 8, 30, seed=0), tmp_path / "data.csv")
+    cfg = [
+        *FAST,
+        "dataset=csv",
+        f"dataset.generator.path={tmp_path / 'data.csv'}",
+        f"loop.next={tmp_path / 'next.csv'}",
+    ]
+    assert loop_settings(compose_config(cfg)).experiment_segments == 1
+    with pytest.raises(ConfigError, match=r"^loop.experiment_segments: applies to simulated"):
+        loop_settings(compose_config([*cfg, "loop.experiment_segments=2"]))
+
+
 @pytest.mark.slow
 def test_measured_data_get_the_next_design_and_stop_cleanly(store, tmp_path):
     system = validate(compose_config(FAST)).system

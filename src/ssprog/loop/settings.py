@@ -94,6 +94,12 @@ def loop_settings(cfg: DictConfig) -> LoopSettings:
         "next",
         "measured data (dataset=csv) need loop.next: the file the next design is written to",
     )
+    _require(
+        not measured or s.experiment_segments == 1,
+        "experiment_segments",
+        f"applies to simulated experiments; with measured data (dataset=csv) your measurements "
+        f"are the experiments, got {s.experiment_segments}",
+    )
     if cfg.dataset.get("noise", 0):  # the rounds' data (stages.design) are noise-free
         raise ConfigError(
             f"dataset.noise: {cfg.dataset.noise}: ssprog-loop does not add measurement noise "
