@@ -3,11 +3,11 @@ job's data of each seed (the split the job trains on), the training inputs neare
 optimum and how many lie near the edge where it sits.
 
     python experiments/ensembles/coverage.py [--seeds 0 1 2 3 4] [--optimum 2.373 10] \\
-        [--edge 8] [OVERRIDE ...]
+        [--edge 8] [--window 1.5] [OVERRIDE ...]
 
 ``--optimum`` is the true x3 optimum of the default IFFL (the verification's, logged as
 ``true_optimum_value`` at u = (2.373, 10)); ``--edge``: count the training inputs with
-u1 above it, and those of them with u0 within 1.5 of the optimum's.
+u1 above it, and those of them with u0 within ``--window`` of the optimum's.
 """
 
 from __future__ import annotations
@@ -23,7 +23,9 @@ from ssprog.config.validate import validate
 from ssprog.stages.data import prepare_data
 
 
-def coverage(seed: int, optimum: np.ndarray, edge: float, overrides: list[str]) -> dict:
+def coverage(
+    seed: int, optimum: np.ndarray, edge: float, window: float, overrides: list[str]
+) -> dict:
     """One seed's row: the two nearest training inputs and the counts near the edge."""
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         cfg = compose("config", overrides=[f"seed={seed}", *overrides])
@@ -39,7 +41,9 @@ def coverage(seed: int, optimum: np.ndarray, edge: float, overrides: list[str]) 
         "nearest": ", ".join(f"({u[i, 0]:.2f}, {u[i, 1]:.2f})" for i in near),
         "distance": ", ".join(f"{dist[i]:.2f}" for i in near),
         f"u1 > {edge:g}": int(high.sum()),
-        f"u1 > {edge:g}, |u0 - u0*| < 1.5": int((high & (abs(u[:, 0] - optimum[0]) < 1.5)).sum()),
+        f"u1 > {edge:g}, |u0 - u0*| < {window:g}": int(
+            (high & (abs(u[:, 0] - optimum[0]) < window)).sum()
+        ),
     }
 
 
@@ -48,10 +52,11 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     ap.add_argument("--optimum", type=float, nargs=2, default=[2.373, 10.0])
     ap.add_argument("--edge", type=float, default=8.0)
+    ap.add_argument("--window", type=float, default=1.5)
     ap.add_argument("overrides", nargs="*")
     args = ap.parse_args()
     opt = np.array(args.optimum)
-    rows = [coverage(s, opt, args.edge, args.overrides) for s in args.seeds]
+    rows = [coverage(s, opt, args.edge, args.window, args.overrides) for s in args.seeds]
     print(pd.DataFrame(rows).to_markdown(index=False))
 
 
