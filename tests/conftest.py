@@ -26,7 +26,7 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "deterministic"))
 
 
 def compose_config(overrides: list[str] | None = None):
-    """Compose ``ssprog/conf/config.yaml`` with overrides, as the ``ssprog`` app would."""
+    """Compose ``conf/config.yaml`` with overrides, as the ``ssprog`` app would."""
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         return compose(config_name="config", overrides=list(overrides or []))

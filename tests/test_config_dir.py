@@ -1,4 +1,5 @@
-"""The config tree ships inside the package (``ssprog/conf``, found as ``pkg://ssprog.conf``) and
+"""The config tree lives in the checkout's top-level ``conf/``, ships inside the package as
+``ssprog.conf`` (``src/ssprog/conf`` links to it; found as ``pkg://ssprog.conf``), and
 a user's own folder is added with Hydra's ``--config-dir DIR`` / ``-cd DIR``: the precheck
 composes exactly what the app composes."""
 
@@ -31,7 +32,7 @@ def user_dir(tmp_path) -> Path:
 
 
 def test_the_tree_is_inside_the_package():
-    assert Path(ssprog.__file__).resolve().parent / "conf" == CONF_DIR
+    assert (Path(ssprog.__file__).resolve().parent / "conf").resolve() == CONF_DIR
     assert CONF_PATH == "pkg://ssprog.conf" and (CONF_DIR / "config.yaml").is_file()
 
 

@@ -47,7 +47,8 @@ def wheel(tmp_path_factory) -> Path:
         if (ROOT / name).exists():
             shutil.copy2(ROOT / name, src / name)
     junk = shutil.ignore_patterns("__pycache__", "*.pyc", "*.egg-info")
-    shutil.copytree(ROOT / "src", src / "src", ignore=junk)
+    shutil.copytree(ROOT / "conf", src / "conf", ignore=junk)  # src/ssprog/conf links to it
+    shutil.copytree(ROOT / "src", src / "src", ignore=junk, symlinks=True)
     out = tmp_path_factory.mktemp("dist")
     _run(
         [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "--no-index"]

@@ -2,7 +2,7 @@
 
     python experiments/paper/fig3.py [--tracking-uri URI] [--retrain] [hydra overrides...]
 
-Trains the promoter job (ssprog/conf/experiment/promoter.yaml: corrected dx10, ramp-input data,
+Trains the promoter job (conf/experiment/promoter.yaml: corrected dx10, ramp-input data,
 bounded training time) as run ``paper-promoter-x6`` unless it exists, programs the same model
 for x10, verifies both u* on the true ODE (steady states solved on the conservation class of
 x0) and draws the targets over 1000 samples from x0 (25000 time units at the preset's

@@ -1,4 +1,4 @@
-"""The ``ssprog`` console script: a Hydra app over the config tree in ``ssprog/conf/`` (plus a
+"""The ``ssprog`` console script: a Hydra app over the config tree in ``conf/`` (plus a
 user's own folder given with ``--config-dir DIR``)."""
 
 from __future__ import annotations

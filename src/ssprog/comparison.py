@@ -31,7 +31,7 @@ from ssprog.tracking import ensure_experiment, resolve_tracking_uri
 
 
 def compose_job(overrides: Sequence[str]) -> DictConfig:
-    """``ssprog/conf/config.yaml`` composed with ``overrides``."""
+    """``conf/config.yaml`` composed with ``overrides``."""
     GlobalHydra.instance().clear()
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         return compose(config_name="config", overrides=list(overrides))

@@ -1,4 +1,4 @@
-"""Typed schemas for every config group. Each yaml in ``ssprog/conf/`` extends one of these
+"""Typed schemas for every config group. Each yaml in ``conf/`` extends one of these
 through its defaults list, so a misspelled key or a wrong type fails at composition, naming
 the key."""
 

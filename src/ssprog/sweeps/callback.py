@@ -26,7 +26,7 @@ from ssprog.sweeps.report import DEFAULT_METRIC, report_parent
 from ssprog.sweeps.reuse import training_keys_vary
 from ssprog.tracking import ensure_experiment, resolve_tracking_uri
 
-PARENT_ENV = "SSPROG_PARENT_RUN_ID"  # read by ssprog/conf/tracking/*.yaml: tracking.parent_run_id
+PARENT_ENV = "SSPROG_PARENT_RUN_ID"  # read by conf/tracking/*.yaml: tracking.parent_run_id
 log = logging.getLogger("ssprog.sweeps")
 _open: list[SweepTracking] = []  # sweeps whose parent run has not been ended yet
 

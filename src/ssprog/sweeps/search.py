@@ -1,6 +1,6 @@
 """``ssprog-search search=NAME [job overrides]``: an Optuna study over job overrides.
 
-The search space is declared in ``ssprog/conf/search/NAME.yaml`` (`SearchConfig`). Each trial is one
+The search space is declared in ``conf/search/NAME.yaml`` (`SearchConfig`). Each trial is one
 ``run_job`` nested as a child of the study's MLflow parent run; its objective is a metric the
 job logged (default: the final validation multi-step error). The study lives in an RDB storage
 (default sqlite:///<cwd>/optuna.db), so rerunning the same command resumes it: finished trials
@@ -481,7 +481,7 @@ def _app(cfg: DictConfig) -> None:
     if cfg.search is None:
         print(
             "ssprog-search: error: search: choose a search space, e.g. "
-            "search=deepdmd_small (ssprog/conf/search/*.yaml)",
+            "search=deepdmd_small (conf/search/*.yaml)",
             file=sys.stderr,
         )
         raise SystemExit(2)

@@ -9,7 +9,7 @@ generator:
   _target_: ssprog.data.generators.ramp_inputs
   n_trajectories: 80
   n_steps: 1000
-  x0_low: 0.0  # scalar or one value per state (ssprog/conf/experiment/promoter.yaml sets both)
+  x0_low: 0.0  # scalar or one value per state (conf/experiment/promoter.yaml sets both)
   x0_high: 1.0
   tau_low: 100.0
   tau_high: 2000.0

@@ -1,6 +1,6 @@
 # @package _global_
 # The paper's second example: the combinatorial promoter (corrected dx10, see
-# ssprog/conf/system/combinatorial_promoter.yaml) under ramp inputs, inputs in (0.01, 1).
+# conf/system/combinatorial_promoter.yaml) under ramp inputs, inputs in (0.01, 1).
 # Targets x6 (this preset) and x10 (`program.target=x10`). Steady states of the model and of
 # the true ODE are solved on the conservation class of system.x0.
 defaults:

@@ -10,7 +10,7 @@ defaults:
   - program: maximize
   - tracking: sqlite
   - experiment: null
-  - search: null  # ssprog-search only: an Optuna search space from ssprog/conf/search/
+  - search: null  # ssprog-search only: an Optuna search space from conf/search/
   - loop: null  # ssprog-loop only (it selects loop=default): the design-test-learn loop
   - _self_
 
