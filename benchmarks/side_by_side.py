@@ -26,9 +26,14 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def extract(commit: str, dest: Path) -> Path:
-    """The ``src/`` tree of ``commit`` under ``dest``."""
+    """The ``src/`` tree of ``commit`` under ``dest`` (with the top-level ``conf/`` that
+    ``src/ssprog/conf`` links to, where the commit has one)."""
+    has_conf = subprocess.run(
+        ["git", "cat-file", "-e", f"{commit}:conf"], cwd=ROOT, capture_output=True
+    ).returncode
+    paths = ["src"] + (["conf"] if has_conf == 0 else [])
     blob = subprocess.run(
-        ["git", "archive", commit, "src"], cwd=ROOT, capture_output=True, check=True
+        ["git", "archive", commit, *paths], cwd=ROOT, capture_output=True, check=True
     ).stdout
     with tarfile.open(fileobj=BytesIO(blob)) as tar:
         tar.extractall(dest, filter="data")
