@@ -19,7 +19,7 @@ import numpy as np
 from scipy.linalg import null_space
 from scipy.optimize import least_squares
 
-from ssprog.simulate import rk4
+from ssprog.simulate import simulate
 from ssprog.systems.base import System
 
 
@@ -138,7 +138,7 @@ def attracting_equilibria(
         good &= np.all(np.abs(xs @ C.T - totals) < 1e-8 * (1 + np.abs(totals)), axis=1)
     if good.any():  # the trajectory must keep approaching the root it is credited with
         idx = np.flatnonzero(good)
-        later = rk4(system, x_end[idx], u[idx], check_steps)[:, -1]
+        later = simulate(system, x_end[idx], u[idx], check_steps)[:, -1]  # system.integrator
         before = np.linalg.norm(x_end[idx] - xs[idx], axis=1)
         after = np.linalg.norm(later - xs[idx], axis=1)
         good[idx] = after <= before + 1e-12 * (1 + np.abs(xs[idx]).max(axis=1))
