@@ -38,8 +38,9 @@ model:
 optimizer:
   lr: 1e-2  # with clipped gradients; measured: see experiments/paper/README.md
 trainer:
-  # 10 epochs of clipped steps in the plain loop; measured: see experiments/paper/README.md
-  max_epochs: 10
+  # 15 epochs of clipped steps in the plain loop (10 were tried: less robust to round-off);
+  # measured: see experiments/paper/README.md
+  max_epochs: 15
   gradient_clip_val: 1.0
   loop: plain
   max_time: "00:00:20:00"
