@@ -89,6 +89,7 @@ def test_an_ensemble_job_programs_over_its_members(store, tmp_path):
         (["model.ensemble=2", "program.robust=median"], "program.robust"),
         (["program.kappa=-1"], "program.kappa"),
         (["program.trust_agree=2"], "program.trust_agree"),
+        (["program.refused_members=skip"], "program.refused_members"),
         (["model.ensemble=2", "+resume=abc"], "resume"),
         (["model.bootstrap=true"], "model.bootstrap"),
         (["model=dmdc", "model.ensemble=3"], "model.bootstrap"),
@@ -141,9 +142,10 @@ def test_interval_width_of_a_distance_objective_is_relative_to_the_target():
 def test_trust_names_its_reasons():
     single = u_star_trust(_programmed(u_star_outside_training_hull=1.0), 0.05, 0.6)
     assert single.verdict.startswith("unknown") and "outside the training" in single.tag()
-    wide = _programmed(robust=object(), u_star_interval_rel_width=0.3, u_star_members_agree=0.4)
+    members = SimpleNamespace(refused={}, member_j=np.zeros(3))  # every member programmed
+    wide = _programmed(robust=members, u_star_interval_rel_width=0.3, u_star_members_agree=0.4)
     t = u_star_trust(wide, 0.05, 0.6)
     assert t.verdict == "doubtful" and t.metrics["u_star_trust_ok"] == 0
     assert "30.0% of its mean" in t.tag() and "40% of the members" in t.tag()
-    fine = _programmed(robust=object(), u_star_interval_rel_width=0.01, u_star_members_agree=1)
+    fine = _programmed(robust=members, u_star_interval_rel_width=0.01, u_star_members_agree=1)
     assert u_star_trust(fine, 0.05, 0.6).tag() == "ok"

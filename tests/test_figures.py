@@ -195,7 +195,9 @@ def _stage_results(system, robust: bool) -> tuple:
     programmed = SimpleNamespace(
         u_star=hi.copy(),
         ss_map=_SSMap(n),
-        robust=SimpleNamespace(member_u_star=np.tile(hi, (3, 1))) if robust else None,
+        robust=SimpleNamespace(member_u_star=np.tile(hi, (3, 1)), refused={1: "unstable"})
+        if robust
+        else None,
     )
     optimum = SimpleNamespace(
         grid_u=grid,

@@ -169,11 +169,15 @@ def test_the_loop_key_ignores_what_does_not_change_the_rounds():
     same = [["loop.resume=abc"], ["loop.max_rounds=7"], ["loop.tol=0.5"], ["torch_threads=2"]]
     assert all(loop_key(compose_config([*FAST, *ov])) == loop_key(a) for ov in same)
     assert loop_key(compose_config([*FAST, "loop.experiment_segments=1"])) == loop_key(a)
+    before = OmegaConf.to_container(a, resolve=False)  # a config of before program.refused_members
+    before["program"].pop("refused_members")
+    assert loop_key(OmegaConf.create(before)) == loop_key(a)
     for ov in (
         ["seed=1"],
         ["loop.explore=2"],
         ["model.ensemble=3"],
         ["loop.experiment_segments=2"],
+        ["program.refused_members=drop"],
     ):
         assert loop_key(compose_config([*FAST, *ov])) != loop_key(a)
 

@@ -10,6 +10,8 @@ mean: u_j = b_j / (2 q_j); lcb: (b_j - kappa sqrt(2/3) alpha_j) / (2 q_j); worst
 
 from __future__ import annotations
 
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 import torch
@@ -24,6 +26,8 @@ from ssprog.programming.robust import (
     predicted_intervals,
     solve_robust_program,
 )
+from ssprog.stages.ensemble import program_ensemble, u_star_trust
+from ssprog.stages.program import ProgramSettings
 
 E = (-1.0, 0.0, 1.0)
 A_MEMBERS = (0.2, 0.5, 0.8)  # each member's Kx: the steady state goes through (1 - a)^-1
@@ -147,6 +151,41 @@ def test_member_breaking_assumption2_is_refused_by_index():
     unstable.model.Kx = torch.tensor([[1.2]])
     with pytest.raises(AssumptionViolation, match=r"member 0: learned model is unstable.*member 2"):
         solve_robust_program([unstable, good, at_one], TargetState(0), [(0.0, 1.0)], "worst")
+
+
+def _settings(refused_members: str) -> ProgramSettings:
+    return ProgramSettings(1.0, None, 11, 3, 1e-10, 50, refused_members=refused_members)
+
+
+def test_a_refused_member_fails_the_ensemble_or_is_dropped_and_named():
+    b, q, alpha, box = CASES["2d"]
+    system = SimpleNamespace(
+        input_bounds=box,
+        input_low=np.array([lo for lo, _ in box]),
+        input_high=np.array([hi for _, hi in box]),
+        conservation_laws=lambda: None,
+    )
+    good = [mm.model for mm in quad_ensemble(b, q, alpha)]
+    bad = quad_member(0.5, b, q, 1.0).model
+    bad.Kx = torch.tensor([[1.2]], dtype=torch.float64)
+    models = [good[0], bad, good[1], good[2]]
+    with pytest.raises(AssumptionViolation, match=r"1 member\(s\) refused; member 1: .*unstable"):
+        program_ensemble(models, system, TargetState(0), _settings("fail"), "lcb", 1.0)
+    got = program_ensemble(models, system, TargetState(0), _settings("drop"), "lcb", 1.0)
+    alone = solve_robust_program(quad_ensemble(b, q, alpha), TargetState(0), box, "lcb", 1.0)
+    np.testing.assert_allclose(got.u_star, alone.u_star, atol=1e-9)
+    np.testing.assert_allclose(got.u_star, expected("lcb", b, q, alpha, 1.0), atol=1e-4)
+    assert got.robust.members == [0, 2, 3] and list(got.robust.refused) == [1]
+    assert got.solution["ensemble_members_refused"] == 1.0
+    assert got.solution["ensemble_size"] == 3.0
+    assert got.robust.to_dict()["members"] == [0, 2, 3]
+    trust = u_star_trust(got, np.inf, 0.0)  # only the refusal can make it doubtful
+    assert trust.verdict == "doubtful" and "1 of 4 members refused (member 1)" in trust.tag()
+    whole = program_ensemble(good, system, TargetState(0), _settings("drop"), "lcb", 1.0)
+    assert not whole.robust.refused and "ensemble_members_refused" not in whole.solution
+    assert u_star_trust(whole, np.inf, 0.0).verdict == "ok"
+    with pytest.raises(AssumptionViolation, match=r"2 member\(s\) refused; member 0: .*member 1: "):
+        program_ensemble([bad, bad], system, TargetState(0), _settings("drop"), "lcb", 1.0)
 
 
 def sep_ux_member(gamma: float) -> SteadyStateMap:

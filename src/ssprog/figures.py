@@ -159,6 +159,8 @@ def program_figures(
         pred_j = objective.value(programmed.ss_map.numpy(grid))
         if programmed.robust is not None:  # the members' mean and spread, with their u*
             J = np.asarray(objective.value(programmed.ss_map.ensemble.numpy(grid)), float)
+            n_out = len(programmed.robust.refused)
+            left_out = f" ({n_out} refused, left out)" if n_out else ""
             figs["ensemble_landscape.png"] = plotting.ensemble_landscape_figure(
                 grid,
                 J.mean(0),
@@ -168,7 +170,7 @@ def program_figures(
                 opt.u,
                 inputs,
                 lab["steady"],
-                title=f"{len(J)}-member ensemble: predicted {lab['quantity']} {where} "
+                title=f"{len(J)}-member ensemble{left_out}: predicted {lab['quantity']} {where} "
                 f"(goal: {lab['goal']})",
             )
         figs["steady_state_landscape.png"] = plotting.landscape_figure(

@@ -318,7 +318,8 @@ def _trust(
         regrets = member_regrets(
             v.system, v.objective, programmed.robust, verified.optimum, settings
         )
-        extra.update({f"member{k}_regret": r for k, r in enumerate(regrets)})
+        kept = programmed.robust.members or range(len(regrets))  # indices among the trained
+        extra.update({f"member{k}_regret": r for k, r in zip(kept, regrets, strict=True)})
         extra["median_member_regret"] = float(np.nanmedian(regrets))
     rec.trust(trust, extra)
     return trust

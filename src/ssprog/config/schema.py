@@ -326,6 +326,9 @@ class ProgramConfig:
     # or fewer than trust_agree of the members find (about) the same u*
     trust_width: float = 0.05
     trust_agree: float = 0.6
+    # a member that fails Assumption 2 (or is unstable): fail the run, or drop it and program
+    # over the others (u* tagged doubtful, the refused members named); fail when none is left
+    refused_members: str = "fail"
     # design requirements (`ssprog.programming.spec`); the defaults add none
     constraints: list[str] = field(default_factory=list)  # ["x4 <= 2"]: on the steady state
     input_cost: Any = None  # [w per input] or {input: w}: J - w.u (max), J + w.u (min)

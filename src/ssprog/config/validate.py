@@ -330,6 +330,7 @@ def _check_ensemble(cfg: DictConfig) -> None:
     )
     p = cfg.program
     _one_of(p.robust, "program.robust", ("mean", "lcb", "worst"))
+    _one_of(p.get("refused_members", "fail"), "program.refused_members", ("fail", "drop"))
     _require(
         0 <= p.trust_agree <= 1, "program.trust_agree", f"must be in [0, 1], got {p.trust_agree}"
     )

@@ -119,14 +119,19 @@ def loop_settings(cfg: DictConfig) -> LoopSettings:
 NOT_IN_KEY = {"loop": ("resume", "max_rounds", "tol"), "trainer": ("enable_progress_bar",)}
 
 
+#: options added after loops were run, left out of the key at their defaults
+LATER_KEYS = {("loop", "experiment_segments"): 1, ("program", "refused_members"): "fail"}
+
+
 def loop_key(cfg: DictConfig) -> str:
     """What identifies a loop: a hash of its config without `NOT_IN_KEY` and ``torch_threads``
     (a rerun of the same command, or one with more rounds, finds the same parent run)."""
     c = OmegaConf.to_container(cfg, resolve=False)
     for group, keys in NOT_IN_KEY.items():
         c[group] = {k: v for k, v in c[group].items() if k not in keys}
-    if c["loop"].get("experiment_segments") == 1:  # the default: the keys of loops before it
-        c["loop"].pop("experiment_segments")
+    for (group, key), default in LATER_KEYS.items():  # at their defaults: the keys of before
+        if c.get(group, {}).get(key, default) == default:
+            c.get(group, {}).pop(key, None)
     for key in ("torch_threads", "hydra", "report"):  # report: how a sweep ranks its children
         c.pop(key, None)
     return hashlib.sha1(OmegaConf.to_yaml(OmegaConf.create(c)).encode()).hexdigest()[:12]

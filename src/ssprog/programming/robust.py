@@ -142,6 +142,17 @@ class EnsembleSteadyStateMap:
             )
         return facts
 
+    def refusals(self, max_spectral_radius: float = 1.0) -> dict[int, str]:
+        """The index (0-based) of every member whose `check_assumptions` refuses, with its
+        reason; empty when every member passes."""
+        out = {}
+        for k, mm in enumerate(self.members):
+            try:
+                mm.check_assumptions(max_spectral_radius)
+            except AssumptionViolation as err:
+                out[k] = str(err)
+        return out
+
     def constraints(self, margin: float | None) -> list[Constraint]:
         """Every member's program constraints g(u) >= 0, all together."""
         return [c for mm in self.members for c in mm.constraints(margin)]
@@ -163,7 +174,8 @@ class RobustResult:
     ``program``: the robust solve (``u_star``, ``x_pred`` = the members' steady states at u*
     (K, n), ``j_pred`` = the robust value, every start; for ``worst`` each start also carries
     its epigraph level ``level0`` / ``level``). ``member_programs``: each member's own
-    `solve_program`.
+    `solve_program`. ``members``: the indices of the programmed members among those given to
+    the job (None: all of them); ``refused``: the members left out, with the reason.
     """
 
     rule: str
@@ -178,6 +190,8 @@ class RobustResult:
     program: ProgramResult
     member_programs: list[ProgramResult] = field(default_factory=list)
     assumption_facts: list[dict] = field(default_factory=list)
+    members: list[int] | None = None
+    refused: dict[int, str] = field(default_factory=dict)
 
     @property
     def j_mean(self) -> float:
@@ -219,6 +233,7 @@ class RobustResult:
             "member_j_star": self.member_j_star.tolist(),
             "member_gap": self.member_gap.tolist(),
             "active_bounds": self.program.active_bounds,
+            **({"members": self.members, "refused": self.refused} if self.refused else {}),
         }
 
 

@@ -13,10 +13,10 @@ from scipy.stats import qmc
 from ssprog.data.trajectories import Split, Standardizer, TrajectoryData, split_trajectories
 from ssprog.models.koopman import KoopmanModel
 from ssprog.programming.objectives import Objective
-from ssprog.programming.robust import EnsembleSteadyStateMap
 from ssprog.simulate import simulate
 from ssprog.stages.data import PreparedData
-from ssprog.stages.program import ProgramSettings, steady_state_map
+from ssprog.stages.ensemble import member_maps
+from ssprog.stages.program import ProgramSettings
 from ssprog.systems.base import System
 
 STRATEGIES = ("program", "random", "sobol")
@@ -105,8 +105,9 @@ def objective_spread(
     candidates: np.ndarray,
 ) -> np.ndarray:
     """The std over the members of the predicted objective at each candidate (N,); candidates
-    where a member predicts no finite steady state count as the widest spread (inf)."""
-    ens = EnsembleSteadyStateMap([steady_state_map(m, system, settings) for m in models])
+    where a member predicts no finite steady state count as the widest spread (inf). The
+    members are those the program uses (`ssprog.stages.ensemble.member_maps`)."""
+    ens = member_maps(models, system, settings)[0]
     J = np.asarray(objective.value(ens.numpy(candidates)), float)  # (K, N)
     spread = J.std(0)
     spread[~np.isfinite(J).all(0)] = np.inf

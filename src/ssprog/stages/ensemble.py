@@ -133,6 +133,22 @@ class MeanMap:
         return self.ensemble.numpy(u).mean(0)
 
 
+def member_maps(
+    models: Sequence[KoopmanModel], system: System, settings: ProgramSettings
+) -> tuple[EnsembleSteadyStateMap, list[int], dict[int, str]]:
+    """The members' steady-state maps to program over, their indices among ``models`` and the
+    members left out with the reason: with ``settings.refused_members == "drop"`` those that
+    fail Assumption 2, unless none would be left (then all stay, and the program refuses
+    naming every member); with ``fail`` all stay."""
+    ens = EnsembleSteadyStateMap([steady_state_map(m, system, settings) for m in models])
+    drop = settings.refused_members == "drop"
+    refused = ens.refusals(settings.max_spectral_radius) if drop else {}
+    if len(refused) == len(ens):
+        refused = {}
+    kept = [k for k in range(len(ens)) if k not in refused]
+    return EnsembleSteadyStateMap([ens.members[k] for k in kept]), kept, refused
+
+
 def program_ensemble(
     models: Sequence[KoopmanModel],
     system: System,
@@ -147,8 +163,10 @@ def program_ensemble(
     """The robust u* over the members (``rule``: mean | lcb | worst; every member's
     Assumption 2 and stability constraints) and every member's own u*. ``spec``: state
     bounds that every member's predicted steady state must satisfy, the input cost, fixed
-    inputs (`ssprog.programming.spec.solve_robust_spec`)."""
-    ens = EnsembleSteadyStateMap([steady_state_map(m, system, settings) for m in models])
+    inputs (`ssprog.programming.spec.solve_robust_spec`). With
+    ``settings.refused_members == "drop"`` the members that fail Assumption 2 are left out
+    (``robust.members`` / ``robust.refused``; the solution counts them) unless none is left."""
+    ens, kept, refused = member_maps(models, system, settings)
     args = (
         objective,
         system.input_bounds,
@@ -163,6 +181,7 @@ def program_ensemble(
         robust = solve_robust_program(ens, *args, sampling=settings.sampling)
     else:
         robust = solve_robust_spec(ens.members, *args, sampling=settings.sampling, spec=spec)
+    robust = replace(robust, members=kept, refused=refused)
     facts = robust.assumption_facts[0]
     if on_metrics is not None:
         on_metrics({f"Kx_{k}": v for k, v in facts.items()})
@@ -173,6 +192,7 @@ def program_ensemble(
     solution = {
         "relift_gap": max(mm.relift_gap(torch.as_tensor(p.u_star)) for mm in ens.members),
         **ensemble_facts(robust, system, objective),
+        **({"ensemble_members_refused": float(len(refused))} if refused else {}),
     }
     if spec is not None:
         solution.update(spec_facts(spec, objective, robust.member_x, p.u_star))
@@ -237,7 +257,13 @@ def u_star_trust(programmed: Programmed, max_rel_width: float, min_agree: float)
         verdict = "unknown (one model; model.ensemble > 1 measures it)"
     else:
         width, agree = s["u_star_interval_rel_width"], s["u_star_members_agree"]
-        metrics = {"u_star_trust_ok": float(width <= max_rel_width and agree >= min_agree)}
+        refused = programmed.robust.refused
+        ok = width <= max_rel_width and agree >= min_agree and not refused
+        metrics = {"u_star_trust_ok": float(ok)}
+        if refused:
+            names = ", ".join(f"member {k}" for k in refused)
+            total = len(refused) + len(programmed.robust.member_j)
+            reasons.append(f"{len(refused)} of {total} members refused ({names}), u* from the rest")
         if width > max_rel_width:
             reasons.append(f"members' interval at u* is {width:.1%} of its mean")
         if agree < min_agree:

@@ -39,6 +39,7 @@ class ProgramSettings:
     # of old (the config's default is auto); seed: the job's, for the Sobol scrambling
     starts: str = "grid"
     n_sobol: int = 1024
+    refused_members: str = "fail"  # ensembles: fail | drop (`stages.ensemble.program_ensemble`)
     seed: int = 0
 
     @classmethod
