@@ -19,7 +19,7 @@ from ssprog.pipeline import run_job
 from ssprog.programming.objectives import TargetPoint, TargetState
 from ssprog.programming.solve import ProgramResult
 from ssprog.stages.data import prepare_data
-from ssprog.stages.ensemble import bootstrap, ensemble_facts, u_star_trust
+from ssprog.stages.ensemble import bootstrap, ensemble_facts, evaluate_ensemble, u_star_trust
 from ssprog.stages.program import Programmed
 from ssprog.systems import IFFL
 
@@ -116,6 +116,24 @@ def test_bootstrap_resamples_the_training_trajectories_only():
     assert len({tuple(x.ravel()) for x in boot.train.X}) < len(rows)  # with replacement
     assert boot.val is data.val and boot.test is data.test and boot.x_scaler is data.x_scaler
     assert not np.array_equal(bootstrap(data, seed=2).train.X, boot.train.X)
+
+
+def test_the_ensemble_mean_prediction_is_that_of_the_kept_members():
+    system = IFFL(input_low=0, input_high=10, dt=0.2, x0=[0] * 5)
+    data = prepare_data(
+        lambda system, seed: step_inputs(system, n_trajectories=20, n_steps=5, seed=seed),
+        system,
+        3,
+        4,
+        seed=0,
+    )
+    truth = {split.X[:, 0].tobytes(): split.X for split in (data.val, data.test)}
+    exact = SimpleNamespace(predict=lambda x0, U: truth[np.asarray(x0).tobytes()])
+    off = SimpleNamespace(predict=lambda x0, U: 3 * truth[np.asarray(x0).tobytes()])
+    every, errors = evaluate_ensemble([exact, off, exact], data)
+    kept, same = evaluate_ensemble([exact, off, exact], data, kept=[0, 2])
+    assert kept.test_error == 0.0 < every.test_error
+    assert errors == same and errors[0] == errors[2] == 0.0 < errors[1]
 
 
 def _programmed(robust=None, **solution) -> Programmed:

@@ -31,6 +31,7 @@ from ssprog.stages.ensemble import (
     calibration,
     evaluate_ensemble,
     fit_batched,
+    member_maps,
     member_regrets,
     program_ensemble,
     u_star_trust,
@@ -143,7 +144,11 @@ def _run_stages(
     times["time_fit_s"] = time.perf_counter() - t1
     for k, fitted in enumerate(members):
         rec.model(fitted, data, kwargs, system, cfg.tracking.log_model and k == 0, member=k)
-    ev = _evaluate(system, [f.model for f in members], data, rec)
+    models = [f.model for f in members]
+    kept = None
+    if len(models) > 1:  # the members the program will use (program.refused_members)
+        kept = member_maps(models, system, ProgramSettings.from_mapping(cfg.program, cfg.seed))[1]
+    ev = _evaluate(system, models, data, rec, kept)
     t2 = time.perf_counter()
     programmed = _program(cfg, v, [f.model for f in members], data, rec)
     times["time_program_s"] = time.perf_counter() - t2
@@ -218,13 +223,18 @@ def _premise(v: Validated, settings: VerifySettings, rec: RunRecorder) -> None:
 
 
 def _evaluate(
-    system: System, models: list[KoopmanModel], data: PreparedData, rec: RunRecorder
+    system: System,
+    models: list[KoopmanModel],
+    data: PreparedData,
+    rec: RunRecorder,
+    kept: list[int] | None = None,
 ) -> Evaluation:
-    """The evaluation stage: one model, or the ensemble's mean prediction and its members."""
+    """The evaluation stage: one model, or the mean prediction of the ensemble's members
+    ``kept`` (all by default) and every member's test error."""
     if len(models) == 1:
         ev = evaluate_model(models[0], data)
     else:
-        ev, errors = evaluate_ensemble(models, data)
+        ev, errors = evaluate_ensemble(models, data, kept)
         rec.metrics({f"member{k}_test_multistep_rel_err": e for k, e in enumerate(errors)})
     rec.metrics(ev.metrics)
     rec.metrics(ev.coverage)

@@ -115,10 +115,12 @@ class MeanPredictor:
 
 
 def evaluate_ensemble(
-    models: Sequence[KoopmanModel], data: PreparedData
+    models: Sequence[KoopmanModel], data: PreparedData, kept: Sequence[int] | None = None
 ) -> tuple[Evaluation, list[float]]:
-    """The evaluation of the ensemble-mean prediction and every member's test error."""
-    mean = evaluate_model(MeanPredictor(models), data)  # duck-typed: only .predict is used
+    """The evaluation of the ensemble-mean prediction (of the members ``kept``, by default all:
+    those the program uses, `member_maps`) and every member's test error."""
+    used = models if kept is None else [models[k] for k in kept]
+    mean = evaluate_model(MeanPredictor(used), data)  # duck-typed: only .predict is used
     return mean, [evaluate_model(m, data).test_error for m in models]
 
 
