@@ -100,15 +100,20 @@ def test_bad_ensemble_settings_are_refused_naming_the_key(store, overrides, key)
         validate(compose_config([*TINY, *overrides, f"tracking.tracking_uri={store}"]))
 
 
-def test_bootstrap_resamples_the_training_trajectories_only():
+def _small_data():
+    """20 five-step IFFL trajectories: 13 train, 3 val, 4 test."""
     system = IFFL(input_low=0, input_high=10, dt=0.2, x0=[0] * 5)
-    data = prepare_data(
+    return prepare_data(
         lambda system, seed: step_inputs(system, n_trajectories=20, n_steps=5, seed=seed),
         system,
         3,
         4,
         seed=0,
     )
+
+
+def test_bootstrap_resamples_the_training_trajectories_only():
+    data = _small_data()
     boot = bootstrap(data, seed=1)
     assert boot.train.n_trajectories == data.train.n_trajectories
     rows = {tuple(x.ravel()) for x in data.train.X}
@@ -119,14 +124,7 @@ def test_bootstrap_resamples_the_training_trajectories_only():
 
 
 def test_the_ensemble_mean_prediction_is_that_of_the_kept_members():
-    system = IFFL(input_low=0, input_high=10, dt=0.2, x0=[0] * 5)
-    data = prepare_data(
-        lambda system, seed: step_inputs(system, n_trajectories=20, n_steps=5, seed=seed),
-        system,
-        3,
-        4,
-        seed=0,
-    )
+    data = _small_data()
     truth = {split.X[:, 0].tobytes(): split.X for split in (data.val, data.test)}
     exact = SimpleNamespace(predict=lambda x0, U: truth[np.asarray(x0).tobytes()])
     off = SimpleNamespace(predict=lambda x0, U: 3 * truth[np.asarray(x0).tobytes()])
