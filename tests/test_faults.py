@@ -8,6 +8,7 @@ import re
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -403,3 +404,26 @@ def test_sigkill_leaves_a_checkpoint_to_resume_from(tiny, store, tmp_path):
     assert run.data.tags["resumed_from"] == "checkpoints/last.ckpt (epoch 2)"
     assert len(history(store, rid, "val_multistep_rel_err")) == 6
     assert run.data.metrics["epochs"] == 6 and np.isfinite(run.data.metrics["regret"])
+
+
+def test_a_sigterm_waits_until_a_store_call_returns():
+    """SIGTERM inside the tracking store's code (here a stand-in module named like SQLAlchemy)
+    is delivered once that code has returned, so no store transaction is cut off holding its
+    lock; outside it, it interrupts at once."""
+    from ssprog.tracking import Terminated, _sigterm_as_interrupt, in_store_call
+
+    fake = {"__name__": "sqlalchemy.orm.fake", "os": os, "signal": signal, "time": time}
+    exec(
+        "def store_write(log):\n"
+        "    os.kill(os.getpid(), signal.SIGTERM)\n"
+        "    time.sleep(0.3)\n"
+        "    log.append('written')\n",
+        fake,
+    )
+    log: list[str] = []
+    with pytest.raises(Terminated), _sigterm_as_interrupt():
+        fake["store_write"](log)
+        log.append("returned")
+        time.sleep(10)  # interrupted here
+    assert log == ["written", "returned"]
+    assert not in_store_call(sys._getframe())

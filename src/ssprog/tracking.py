@@ -208,15 +208,36 @@ def job_params(cfg: Any) -> dict[str, str]:
     }
 
 
+#: packages whose code a SIGTERM must not interrupt (a store transaction would keep its lock)
+STORE_PACKAGES = ("sqlalchemy", "sqlite3", "mlflow.store", "mlflow.tracking")
+REDELIVER_S = 0.05  # a deferred SIGTERM is delivered again after this many seconds
+
+
+def in_store_call(frame: Any) -> bool:
+    """Whether ``frame`` or a caller of it runs code of `STORE_PACKAGES`."""
+    while frame is not None:
+        name = frame.f_globals.get("__name__", "")
+        if any(name == p or name.startswith(p + ".") for p in STORE_PACKAGES):
+            return True
+        frame = frame.f_back
+    return False
+
+
 @contextlib.contextmanager
 def _sigterm_as_interrupt() -> Iterator[None]:
-    """SIGTERM raises `Terminated` (a KeyboardInterrupt) in the main thread while the block runs."""
+    """SIGTERM raises `Terminated` (a KeyboardInterrupt) in the main thread while the block runs,
+    once the thread is outside the tracking store's code (`in_store_call`)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
 
     def handler(signum, frame):
+        if in_store_call(frame):  # not inside a store write: that would leave its lock held
+            threading.Timer(REDELIVER_S, signal.pthread_kill, (main, signum)).start()
+            return
         raise Terminated(f"terminated by signal {signum}")
+
+    main = threading.main_thread().ident
 
     old = signal.signal(signal.SIGTERM, handler)
     try:
