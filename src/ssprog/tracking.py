@@ -231,18 +231,25 @@ def _sigterm_as_interrupt() -> Iterator[None]:
         yield
         return
 
+    main, lock, state = threading.main_thread().ident, threading.Lock(), {"active": True}
+
+    def redeliver(signum: int) -> None:
+        with lock:  # never after the block has ended (a stray SIGTERM would kill the cleanup)
+            if state["active"]:
+                signal.pthread_kill(main, signum)
+
     def handler(signum, frame):
         if in_store_call(frame):  # not inside a store write: that would leave its lock held
-            threading.Timer(REDELIVER_S, signal.pthread_kill, (main, signum)).start()
+            threading.Timer(REDELIVER_S, redeliver, (signum,)).start()
             return
         raise Terminated(f"terminated by signal {signum}")
-
-    main = threading.main_thread().ident
 
     old = signal.signal(signal.SIGTERM, handler)
     try:
         yield
     finally:
+        with lock:
+            state["active"] = False
         signal.signal(signal.SIGTERM, old)
 
 
