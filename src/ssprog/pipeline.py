@@ -145,8 +145,8 @@ def _run_stages(
     for k, fitted in enumerate(members):
         rec.model(fitted, data, kwargs, system, cfg.tracking.log_model and k == 0, member=k)
     models = [f.model for f in members]
-    kept = None
-    if len(models) > 1:  # the members the program will use (program.refused_members)
+    kept = None  # the members the program will use: all but with program.refused_members=drop
+    if len(models) > 1 and cfg.program.get("refused_members", "fail") == "drop":
         kept = member_maps(models, system, ProgramSettings.from_mapping(cfg.program, cfg.seed))[1]
     ev = _evaluate(system, models, data, rec, kept)
     t2 = time.perf_counter()
