@@ -308,8 +308,13 @@ def _interrupt(how: str):
 
 
 @pytest.mark.slow
-def test_sigterm_marks_the_run_killed_and_keeps_the_checkpoint(tiny, store, monkeypatch):
+@pytest.mark.parametrize("first", ["job", "lightning"])
+def test_sigterm_marks_the_run_killed_and_keeps_the_checkpoint(tiny, store, monkeypatch, first):
+    """Whichever handler acts first (the job's defers while in store code, and Lightning's then
+    stops the loop itself), the run ends KILLED with the same words."""
     at_epoch_start(monkeypatch, 2, _interrupt("sigterm"))
+    if first == "lightning":
+        monkeypatch.setattr("ssprog.tracking.in_store_call", lambda frame: True)
     # as in an interactive shell (a background job may start with SIGINT ignored)
     handlers = (
         signal.signal(signal.SIGINT, signal.default_int_handler),

@@ -68,7 +68,9 @@ def _fit_reraising_interrupts(
         if isinstance(seen.exception, KeyboardInterrupt):
             raise seen.exception from None
         if isinstance(err, SIGTERMException):
-            raise KeyboardInterrupt("SIGTERM received during training") from None
+            # the same words as the job's own SIGTERM handler: which of the two acts first
+            # depends on where the signal lands (the job's defers inside store code)
+            raise KeyboardInterrupt(f"terminated by signal {int(signal.SIGTERM)}") from None
         raise
     finally:
         if main and sigint is not None:
