@@ -57,7 +57,7 @@ from torch.func import functional_call, stack_module_state, vmap
 
 from ssprog.conf import CONF_DIR
 from ssprog.config.validate import estimator_node, validate
-from ssprog.data.datamodule import windows
+from ssprog.data.batches import windows
 from ssprog.data.trajectories import Standardizer, split_trajectories
 from ssprog.models.contract import TrainingSetup
 from ssprog.models.deepdmd import DeepKoopman

@@ -28,12 +28,8 @@ from ssprog.stages.verify import Verified
 from ssprog.systems import IFFL
 from ssprog.tracking import ensure_experiment
 from ssprog.training.fit import _trainer
-from ssprog.training.progress import (
-    EpochLines,
-    every_n_epochs,
-    quiet_lightning,
-    use_progress_bar,
-)
+from ssprog.training.lightning_progress import EpochLines
+from ssprog.training.progress import every_n_epochs, quiet_lightning, use_progress_bar
 from ssprog.verification import TrueOptimum
 
 ROOT = Path(__file__).resolve().parents[1]

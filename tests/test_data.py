@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from ssprog.data import Standardizer, split_trajectories, step_inputs
-from ssprog.data.datamodule import TrajectoryDataModule, windows
+from ssprog.data.batches import windows
+from ssprog.data.datamodule import TrajectoryDataModule
 from ssprog.systems import IFFL
 
 

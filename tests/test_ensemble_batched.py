@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import copy
 import functools
+import subprocess
+import sys
 from pathlib import Path
 
 import mlflow
@@ -15,7 +17,8 @@ from conftest import compose_config
 from torch.utils.data import DataLoader, TensorDataset
 
 from ssprog.config.validate import ConfigError, validate
-from ssprog.data.datamodule import TrajectoryDataModule, windows
+from ssprog.data.batches import windows
+from ssprog.data.datamodule import TrajectoryDataModule
 from ssprog.models.contract import TrainingSetup
 from ssprog.models.deepdmd import DeepKoopman
 from ssprog.models.dmdc import DMDc
@@ -72,20 +75,21 @@ def _val_error(net, data) -> float:
 
 
 def _float64_datamodule(monkeypatch) -> None:
-    """The Lightning datamodule's tensors in float64 (a float64 sequential fit to compare)."""
+    """Training batches and the Lightning datamodule's tensors in float64 (a float64
+    sequential fit to compare)."""
 
-    def scaled(self, x, u):
+    def scaled(x, u, x_scaler, u_scaler):
         return [
-            torch.as_tensor(self.x_scaler.transform(x), dtype=torch.float64),
-            torch.as_tensor(self.u_scaler.transform(u), dtype=torch.float64),
+            torch.as_tensor(x_scaler.transform(x), dtype=torch.float64),
+            torch.as_tensor(u_scaler.transform(u), dtype=torch.float64),
         ]
 
     def whole(self, data):
-        z, u = scaled(self, data.X, data.U)
+        z, u = scaled(data.X, data.U, self.x_scaler, self.u_scaler)
         ds = TensorDataset(z, u, torch.as_tensor(data.X, dtype=torch.float64))
         return DataLoader(ds, batch_size=len(ds))
 
-    monkeypatch.setattr(TrajectoryDataModule, "_scaled", scaled)
+    monkeypatch.setattr("ssprog.data.batches.scaled", scaled)
     monkeypatch.setattr(TrajectoryDataModule, "_whole", whole)
 
 
@@ -275,18 +279,47 @@ def test_one_model_in_the_plain_loop_equals_its_lightning_fit(store):
     assert "ensemble_training" not in plain.data.tags
     for key in ("test_multistep_rel_err", "best_val_multistep_rel_err", "regret"):
         assert plain.data.metrics[key] == pytest.approx(light.data.metrics[key], rel=1e-5)
-    curves = [
-        [m.value for m in client.get_metric_history(r.info.run_id, "val_multistep_rel_err")]
-        for r in (plain, light)
+    histories = [
+        client.get_metric_history(r.info.run_id, "val_multistep_rel_err") for r in (plain, light)
     ]
+    curves = [[m.value for m in h] for h in histories]
     assert len(curves[0]) == len(curves[1]) == 3
     assert curves[0] == pytest.approx(curves[1], rel=1e-5)
+    assert [m.step for m in histories[0]] == [m.step for m in histories[1]]  # optimiser steps
     arts = {a.path for a in client.list_artifacts(plain.info.run_id, "checkpoints")}
     assert {"checkpoints/best.ckpt", "checkpoints/last.ckpt"} <= arts
     with pytest.raises(ConfigError, match="^trainer.loop: must be lightning or plain"):
         validate(compose_config(["experiment=tiny", "trainer.loop=fast"]))
     with pytest.raises(ConfigError, match="^resume: a trainer.loop=plain run cannot be resumed"):
         validate(compose_config(["experiment=tiny", "trainer.loop=plain", "resume=abc"]))
+
+
+_PROBE = """
+import atexit, runpy, sys
+names = lambda: sorted(m for m in sys.modules if m.startswith("lightning"))
+atexit.register(lambda: print("LIGHTNING", names()))
+sys.argv = ["ssprog", *sys.argv[1:]]
+runpy.run_module("ssprog", run_name="__main__")
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("members", [1, 2])
+def test_a_plain_loop_job_never_imports_lightning(store, tmp_path, members):
+    """A ``trainer.loop=plain`` job and a batched ensemble run without Lightning (its import
+    alone takes seconds); the run finishes with its curves."""
+    args = ["experiment=tiny", "trainer.loop=plain", f"model.ensemble={members}"]
+    args += [f"tracking.tracking_uri={store}", "tracking.figures=false", "hydra.run.dir=."]
+    out = subprocess.run(
+        [sys.executable, "-c", _PROBE, *args], cwd=tmp_path, capture_output=True, text=True
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.strip().splitlines()[-1] == "LIGHTNING []"
+    run = mlflow.MlflowClient(store).search_runs(
+        [mlflow.MlflowClient(store).get_experiment_by_name("ssprog").experiment_id]
+    )[0]
+    assert run.info.status == "FINISHED"
+    assert len(mlflow.MlflowClient(store).get_metric_history(run.info.run_id, "train_loss")) == 3
 
 
 def test_stop_when_sees_the_current_weights_and_ends_training(tiny):

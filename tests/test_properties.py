@@ -10,7 +10,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from scipy.linalg import expm
 
-from ssprog.data.datamodule import windows
+from ssprog.data.batches import windows
 from ssprog.data.trajectories import Standardizer, TrajectoryData, split_trajectories
 from ssprog.models.dmdc import DMDc
 from ssprog.models.koopman import KoopmanModel, mixed_features

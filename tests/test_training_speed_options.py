@@ -9,7 +9,8 @@ from conftest import compose_config
 from torch.utils.data import DataLoader, TensorDataset
 
 from ssprog.data import Standardizer, step_inputs
-from ssprog.data.datamodule import TensorBatches, TrajectoryDataModule, windows
+from ssprog.data.batches import TensorBatches, windows
+from ssprog.data.datamodule import TrajectoryDataModule
 from ssprog.models.deepdmd import DeepKoopman
 from ssprog.systems import IFFL
 from ssprog.training.fit import fit_deepdmd

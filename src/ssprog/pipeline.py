@@ -11,7 +11,6 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import lightning as L
 import numpy as np
 import pandas as pd
 from omegaconf import DictConfig, OmegaConf
@@ -24,6 +23,7 @@ from ssprog.models.koopman import KoopmanModel
 from ssprog.optimum_cache import verify_job
 from ssprog.programming.spec import ProgramSpec
 from ssprog.recorder import RunRecorder
+from ssprog.seeding import seed_everything
 from ssprog.stages.data import PreparedData, prepare_data
 from ssprog.stages.ensemble import (
     Trust,
@@ -54,6 +54,8 @@ from ssprog.tracking import (
 from ssprog.verification import NoSteadyState
 
 if TYPE_CHECKING:
+    import lightning as L
+
     from ssprog.sweeps.reuse import ModelCache
 
 log = logging.getLogger("ssprog")
@@ -367,7 +369,7 @@ def _fit_members(
             return _fit_batched(cfg, v, [part(k) for k in range(v.members)], rec)
     members = [_fit(cfg, v, v.estimator, part(0), rec, callbacks, resume_from, 0)]
     for k in range(1, v.members):
-        L.seed_everything(cfg.seed + k, workers=True, verbose=False)  # its initial weights
+        seed_everything(cfg.seed + k)  # its initial weights
         members.append(_fit(cfg, v, v.new_estimator(), part(k), rec, (), None, k))
     return members
 
@@ -381,7 +383,7 @@ def _fit_batched(
     ``member<k>_*``; every member's checkpoints are logged."""
     estimators = [v.estimator]
     for k in range(1, v.members):
-        L.seed_everything(cfg.seed + k, workers=True, verbose=False)  # its initial weights
+        seed_everything(cfg.seed + k)  # its initial weights
         estimators.append(v.new_estimator())
     setup = TrainingSetup(
         optimizer=v.optimizer,
@@ -391,7 +393,6 @@ def _fit_batched(
         seed=cfg.seed,
         ckpt_dir=rec.checkpoint_dir,
     )
-    logger = lightning_logger(cfg.tracking.experiment_name, rec.uri, rec.run_id)
     dirs = [rec.checkpoint_dir] + [rec.checkpoint_dir / f"member{k}" for k in range(1, v.members)]
     hooks = [rec.metrics] + [rec.member_metrics(k) for k in range(1, v.members)]
     try:
@@ -403,7 +404,7 @@ def _fit_batched(
             [cfg.seed + k for k in range(v.members)],
             dirs,
             hooks,
-            on_epoch=logger.log_metrics,
+            on_epoch=rec.epoch_metrics,
         )
     finally:  # also when interrupted or diverged: the members' last checkpoints are kept
         for k in range(v.members):

@@ -146,6 +146,11 @@ class RunRecorder:
         """Log metrics (numbers only)."""
         mlflow.log_metrics(dict(values))
 
+    def epoch_metrics(self, values: Mapping[str, float], step: int) -> None:
+        """One epoch's training curves at optimiser ``step``, in one batch (as Lightning's
+        MLflow logger writes them for a Lightning fit)."""
+        mlflow.log_metrics({k: float(v) for k, v in values.items()}, step=step)
+
     def tags(self, values: Mapping[str, str]) -> None:
         """Set tags on the run."""
         mlflow.set_tags(dict(values))

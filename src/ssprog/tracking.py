@@ -12,13 +12,13 @@ from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
-import lightning as L
 import mlflow
 import torch
 from mlflow.tracking import MlflowClient
 from omegaconf import OmegaConf
 
 from ssprog.lease import RunLease
+from ssprog.seeding import seed_everything
 from ssprog.store import (
     StoreError,
     artifact_location_problem,
@@ -35,7 +35,7 @@ _log = logging.getLogger("ssprog")
 def reset_global_state(seed: int, threads: int | None) -> None:
     """Per-job reset, needed when a launcher reuses worker processes: seeds, torch threads
     (no leak from the previous job), any MLflow run left open."""
-    L.seed_everything(seed, workers=True, verbose=False)
+    seed_everything(seed)
     torch.set_num_threads(threads or _DEFAULT_THREADS)
     while mlflow.active_run() is not None:
         mlflow.end_run("KILLED")

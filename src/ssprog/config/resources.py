@@ -7,6 +7,7 @@ import os
 import re
 from typing import Any
 
+import torch
 from omegaconf import DictConfig, ListConfig
 
 from ssprog.config.errors import require as _require
@@ -107,11 +108,25 @@ def _devices(devices: Any) -> str | int | list[int]:
     return value
 
 
+def _accelerator_present() -> bool:
+    """Whether torch sees a CUDA or an Apple MPS device."""
+    return torch.cuda.is_available() or torch.backends.mps.is_available()
+
+
+def _cpu_devices(devices: Any) -> None:
+    """On the CPU, ``trainer.devices`` counts processes."""
+    _require(
+        devices == "auto" or (isinstance(devices, int) and devices >= 1),
+        "trainer.devices",
+        f"on the CPU, must be a count of processes >= 1 or auto, got {devices!r}",
+    )
+
+
 def check_trainer(trainer: DictConfig) -> None:
     """The Lightning settings this machine can honour: ``max_time`` as DD:HH:MM:SS, an
-    accelerator that exists here, as many devices as it has (the CPU: a count of processes)."""
-    from lightning.pytorch.accelerators import AcceleratorRegistry
-
+    accelerator that exists here, as many devices as it has (the CPU: a count of processes).
+    Lightning is imported only for an accelerator other than the CPU (a plain-loop job on a
+    CPU machine never imports it)."""
     max_time = trainer.get("max_time")
     if max_time is not None:
         match = _DURATION.fullmatch(str(max_time).strip())
@@ -127,6 +142,11 @@ def check_trainer(trainer: DictConfig) -> None:
         )
     devices = _devices(trainer.get("devices", "auto"))
     name = trainer.get("accelerator", "auto")
+    if name == "cpu" or (name == "auto" and not _accelerator_present()):
+        _cpu_devices(devices)
+        return
+    from lightning.pytorch.accelerators import AcceleratorRegistry
+
     known = sorted(AcceleratorRegistry.available_accelerators())
     _require(
         name in ("auto", "gpu", *known),
@@ -141,12 +161,8 @@ def check_trainer(trainer: DictConfig) -> None:
         "trainer.accelerator",
         f"{name!r} is not available on this machine (use auto or cpu)",
     )
-    if name == "cpu" or not found:  # devices count processes
-        _require(
-            devices == "auto" or (isinstance(devices, int) and devices >= 1),
-            "trainer.devices",
-            f"on the CPU, must be a count of processes >= 1 or auto, got {devices!r}",
-        )
+    if not found:  # auto, and no accelerator Lightning knows is available: the CPU
+        _cpu_devices(devices)
         return
     count = max(a.auto_device_count() for a in found)
     wanted = max(devices) + 1 if isinstance(devices, list) else devices

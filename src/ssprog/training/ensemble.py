@@ -26,12 +26,11 @@ from typing import Any
 
 import torch
 
-from ssprog.data.datamodule import TrajectoryDataModule
+from ssprog.data.batches import train_batches
 from ssprog.data.trajectories import Standardizer, TrajectoryData
 from ssprog.models.deepdmd import DeepKoopman
 from ssprog.models.ensemble import GroupedDeepKoopman
-from ssprog.training.fit import MONITOR
-from ssprog.training.lit_module import TrainingDiverged
+from ssprog.training.outcome import MONITOR, TrainingDiverged
 from ssprog.training.progress import every_n_epochs
 
 log = logging.getLogger("ssprog")
@@ -96,7 +95,6 @@ class _Tracker:
 
 def _batches(
     trains: Sequence[TrajectoryData],
-    val: TrajectoryData,
     x_scaler: Standardizer,
     u_scaler: Standardizer,
     window: int,
@@ -106,10 +104,8 @@ def _batches(
 ) -> list:
     """Each member's epoch of batches, as its own datamodule draws them (`TensorBatches`)."""
     return [
-        TrajectoryDataModule(
+        train_batches(
             train,
-            val,
-            val,
             x_scaler,
             u_scaler,
             window=window,
@@ -117,7 +113,7 @@ def _batches(
             seed=seed,
             windows_per_epoch=windows_per_epoch,
             tensor_batches=True,
-        ).train_dataloader()
+        )
         for train, seed in zip(trains, seeds, strict=True)
     ]
 
@@ -173,7 +169,6 @@ def fit_grouped(
     grouped.to(device)
     loaders = _batches(
         trains,
-        val,
         x_scaler,
         u_scaler,
         members[0].horizon,

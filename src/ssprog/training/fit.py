@@ -15,10 +15,11 @@ from lightning.pytorch.utilities.exceptions import SIGTERMException
 
 from ssprog.data.datamodule import TrajectoryDataModule
 from ssprog.models.deepdmd import DeepKoopman
-from ssprog.training.lit_module import KoopmanLitModule, TrainingDiverged
-from ssprog.training.progress import progress_callbacks
+from ssprog.training.lightning_progress import progress_callbacks
+from ssprog.training.lit_module import KoopmanLitModule
+from ssprog.training.outcome import MONITOR, TrainingDiverged
 
-MONITOR = "val_multistep_rel_err"
+__all__ = ["MONITOR", "fit_deepdmd"]
 
 
 class _SeenException(L.Callback):

@@ -9,10 +9,9 @@ import torch
 
 from ssprog.data.trajectories import Standardizer
 from ssprog.models.deepdmd import DeepKoopman
+from ssprog.training.outcome import TrainingDiverged
 
-
-class TrainingDiverged(RuntimeError):
-    """The loss or the predictions became NaN / inf."""
+__all__ = ["KoopmanLitModule", "TrainingDiverged"]
 
 
 class KoopmanLitModule(L.LightningModule):
