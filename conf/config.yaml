@@ -9,10 +9,10 @@ defaults:
   - trainer: default
   - program: maximize
   - tracking: sqlite
+  - _self_  # before the presets: an experiment may also set seed or torch_threads
   - experiment: null
   - search: null  # ssprog-search only: an Optuna search space from conf/search/
   - loop: null  # ssprog-loop only (it selects loop=default): the design-test-learn loop
-  - _self_
 
 seed: 0
 # torch threads per job (null: torch's default); measured: see benchmarks/README.md

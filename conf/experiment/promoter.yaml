@@ -45,4 +45,8 @@ trainer:
   loop: plain
   max_time: "00:00:20:00"
   early_stopping_patience: 15
+# a job alone uses two torch threads (1.34x per training step on the 2-core VM); the workers of
+# hydra/launcher=parallel keep one each (SSPROG_TORCH_THREADS=1). The model's numbers depend on
+# the thread count; measured: see experiments/paper/README.md
+torch_threads: ${oc.env:SSPROG_TORCH_THREADS,2}
 # Alternatives (other dt, horizon, models, data designs): see experiments/paper/README.md
