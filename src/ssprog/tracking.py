@@ -34,9 +34,13 @@ _log = logging.getLogger("ssprog")
 
 def reset_global_state(seed: int, threads: int | None) -> None:
     """Per-job reset, needed when a launcher reuses worker processes: seeds, torch threads
-    (no leak from the previous job), any MLflow run left open."""
+    (no leak from the previous job), deterministic kernels, any MLflow run left open."""
     seed_everything(seed)
     torch.set_num_threads(threads or _DEFAULT_THREADS)
+    # with several threads, torch's CPU scatter-adds (the backward of an indexed gather, as in
+    # the plain loop's distinct-row lifts) sum in a varying order: the same job gave another
+    # model each time; deterministic kernels give the same numbers (one thread: unchanged)
+    torch.use_deterministic_algorithms(True, warn_only=True)
     while mlflow.active_run() is not None:
         mlflow.end_run("KILLED")
 

@@ -1,4 +1,5 @@
-"""Trajectory data: containers, generators, splits, standardisation and the Lightning datamodule."""
+"""Trajectory data: containers, generators, splits, standardisation, training batches and the
+Lightning datamodule."""
 
 from ssprog.data.generators import step_inputs
 from ssprog.data.trajectories import Split, Standardizer, TrajectoryData, split_trajectories

@@ -1,1 +1,1 @@
-"""Training deep Koopman models with Lightning."""
+"""Training deep Koopman models: with a Lightning Trainer, or in the plain loop (`ensemble`)."""
