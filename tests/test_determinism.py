@@ -54,3 +54,42 @@ def test_two_runs_with_the_same_seed_agree_exactly(tiny, store):
         for r in (first, second)
     )
     assert h1 == h2 and len(h1) == 3
+
+
+def test_promoter_gradients_on_two_threads_repeat_exactly(monkeypatch):
+    """With two torch threads, whole promoter jobs gave another model each run (test error 4.35 /
+    3.06 / 2.76%, 17 December 2026) until a job's reset selected deterministic kernels; the
+    varying order shows in whole jobs under load, not reliably in one step, so the flag itself
+    is checked too."""
+    from hydra.utils import instantiate
+
+    from ssprog.config.validate import estimator_node, validate
+    from ssprog.models.ensemble import GroupedDeepKoopman
+    from ssprog.stages.data import prepare_data
+    from ssprog.tracking import reset_global_state
+    from ssprog.training.ensemble import _batches
+
+    cfg = compose_config(["experiment=promoter"])  # its data: 3 s
+    v = validate(cfg)
+    data = prepare_data(v.data_source, v.system, cfg.dataset.n_val, cfg.dataset.n_test, 0)
+    threads = torch.get_num_threads()
+    try:
+        torch.use_deterministic_algorithms(False)
+        reset_global_state(0, 2)
+        assert torch.are_deterministic_algorithms_enabled() and torch.get_num_threads() == 2
+        net = instantiate(estimator_node(cfg.model), _convert_="all")
+        net.prepare(data.train, data.x_scaler, data.u_scaler, v.system)
+        grouped = GroupedDeepKoopman([net], share_lifts=True)
+        batches = _batches([data.train], data.x_scaler, data.u_scaler, net.horizon, 512, [0], None)
+        z, u = next(iter(batches[0]))
+        grads = []
+        for _ in range(4):
+            grouped.zero_grad(set_to_none=True)
+            grouped.loss_terms(z[None], u[None])["loss"].sum().backward()
+            grads.append(
+                torch.cat([p.grad.flatten() for p in grouped.parameters() if p.grad is not None])
+            )
+        assert all(torch.equal(grads[0], g) for g in grads[1:])
+    finally:
+        torch.set_num_threads(threads)
+        torch.use_deterministic_algorithms(False)
