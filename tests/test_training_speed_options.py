@@ -9,7 +9,7 @@ from conftest import compose_config
 from torch.utils.data import DataLoader, TensorDataset
 
 from ssprog.data import Standardizer, step_inputs
-from ssprog.data.batches import TensorBatches, windows
+from ssprog.data.batches import TensorBatches, scaled, windows
 from ssprog.data.datamodule import TrajectoryDataModule
 from ssprog.models.deepdmd import DeepKoopman
 from ssprog.systems import IFFL
@@ -49,7 +49,8 @@ def test_default_batches_are_the_shuffled_dataloaders(data):
     dm = _dm(data)
     loader = dm.train_dataloader()
     assert isinstance(loader, DataLoader)
-    ds = TensorDataset(*dm._scaled(*windows(data, 10)))  # the loader before the options
+    # the loader before the options
+    ds = TensorDataset(*scaled(*windows(data, 10), dm.x_scaler, dm.u_scaler))
     gen = torch.Generator().manual_seed(3)
     ref = DataLoader(ds, batch_size=16, shuffle=True, generator=gen, num_workers=0)
     assert _equal(_epochs(loader), _epochs(ref))

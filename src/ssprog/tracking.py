@@ -37,9 +37,9 @@ def reset_global_state(seed: int, threads: int | None) -> None:
     (no leak from the previous job), deterministic kernels, any MLflow run left open."""
     seed_everything(seed)
     torch.set_num_threads(threads or _DEFAULT_THREADS)
-    # with several threads, torch's CPU scatter-adds (the backward of an indexed gather, as in
-    # the plain loop's distinct-row lifts) sum in a varying order: the same job gave another
-    # model each time; deterministic kernels give the same numbers (one thread: unchanged)
+    # with several threads some CPU kernels sum in a varying order (seen with the promoter's
+    # steady-state term in the plain loop: the same job gave another model each run);
+    # deterministic kernels repeat (one thread: the same numbers as without)
     torch.use_deterministic_algorithms(True, warn_only=True)
     while mlflow.active_run() is not None:
         mlflow.end_run("KILLED")
