@@ -41,6 +41,7 @@ def reset_global_state(seed: int, threads: int | None) -> None:
     # steady-state term in the plain loop: the same job gave another model each run);
     # deterministic kernels repeat (one thread: the same numbers as without)
     torch.use_deterministic_algorithms(True, warn_only=True)
+    os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")  # CUDA's condition for it
     while mlflow.active_run() is not None:
         mlflow.end_run("KILLED")
 
