@@ -57,6 +57,14 @@ class TensorBatches:
             yield [t[i] for t in self.tensors]
 
 
+def check_windows_per_epoch(windows_per_epoch: int | None) -> None:
+    """ValueError naming ``trainer.windows_per_epoch`` unless it is >= 1 or None."""
+    if windows_per_epoch is not None and windows_per_epoch < 1:
+        raise ValueError(
+            f"trainer.windows_per_epoch: >= 1 or null (all windows), got {windows_per_epoch}"
+        )
+
+
 def train_batches(
     train: TrajectoryData,
     x_scaler: Standardizer,
@@ -71,10 +79,7 @@ def train_batches(
     ``seed``. ``windows_per_epoch`` (None: all windows, reshuffled each epoch): that many
     windows per epoch, drawn without replacement from all of them (more than there are: whole
     reshufflings, then the rest). ``tensor_batches``: the same batches as `TensorBatches`."""
-    if windows_per_epoch is not None and windows_per_epoch < 1:
-        raise ValueError(
-            f"trainer.windows_per_epoch: >= 1 or null (all windows), got {windows_per_epoch}"
-        )
+    check_windows_per_epoch(windows_per_epoch)
     tensors = scaled(*windows(train, window), x_scaler, u_scaler)
     ds = TensorDataset(*tensors)
     gen = torch.Generator().manual_seed(seed)

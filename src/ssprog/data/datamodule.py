@@ -6,7 +6,7 @@ import lightning as L
 import torch
 from torch.utils.data import DataLoader, TensorDataset
 
-from ssprog.data.batches import TensorBatches, scaled, train_batches
+from ssprog.data.batches import TensorBatches, check_windows_per_epoch, scaled, train_batches
 from ssprog.data.trajectories import Standardizer, TrajectoryData
 
 
@@ -28,10 +28,7 @@ class TrajectoryDataModule(L.LightningDataModule):
         tensor_batches: bool = False,
     ) -> None:
         super().__init__()
-        if windows_per_epoch is not None and windows_per_epoch < 1:
-            raise ValueError(
-                f"trainer.windows_per_epoch: >= 1 or null (all windows), got {windows_per_epoch}"
-            )
+        check_windows_per_epoch(windows_per_epoch)  # named before training starts
         self.train, self.val, self.test = train, val, test
         self.x_scaler, self.u_scaler = x_scaler, u_scaler
         self.window, self.batch_size, self.seed = window, batch_size, seed

@@ -19,8 +19,6 @@ from ssprog.training.lightning_progress import progress_callbacks
 from ssprog.training.lit_module import KoopmanLitModule
 from ssprog.training.outcome import MONITOR, TrainingDiverged
 
-__all__ = ["MONITOR", "fit_deepdmd"]
-
 
 class _SeenException(L.Callback):
     """Keeps the exception that stopped training (Lightning replaces Ctrl-C by sys.exit)."""

@@ -11,8 +11,6 @@ from ssprog.data.trajectories import Standardizer
 from ssprog.models.deepdmd import DeepKoopman
 from ssprog.training.outcome import TrainingDiverged
 
-__all__ = ["KoopmanLitModule", "TrainingDiverged"]
-
 
 class KoopmanLitModule(L.LightningModule):
     """Trains ``net`` on scaled windows; validates by 99-step relative error in physical units."""
