@@ -13,14 +13,21 @@ import numpy as np
 import pytest
 from conftest import compose_config
 
+from ssprog.comparison import job_config, job_members
 from ssprog.config.validate import ConfigError, validate
 from ssprog.data import step_inputs
 from ssprog.pipeline import run_job
 from ssprog.programming.objectives import TargetPoint, TargetState
 from ssprog.programming.solve import ProgramResult
 from ssprog.stages.data import prepare_data
-from ssprog.stages.ensemble import bootstrap, ensemble_facts, evaluate_ensemble, u_star_trust
-from ssprog.stages.program import Programmed
+from ssprog.stages.ensemble import (
+    bootstrap,
+    ensemble_facts,
+    evaluate_ensemble,
+    program_ensemble,
+    u_star_trust,
+)
+from ssprog.stages.program import Programmed, ProgramSettings
 from ssprog.systems import IFFL
 
 TINY = ["experiment=tiny", "program.robust=lcb"]
@@ -78,6 +85,15 @@ def test_an_ensemble_job_programs_over_its_members(store, tmp_path):
     assert "regret" in ens.data.tags["mlflow.note.content"]
     files = {a.path for a in client.list_artifacts(ens.info.run_id, "model/member2")}
     assert "model/member2/koopman.pt" in files
+    # the logged members, programmed again with the config the run logged: the same u*
+    cfg = job_config(store, ens.info.run_id)
+    assert cfg.model.ensemble == 3 and cfg.program.robust == "lcb"
+    v = validate(cfg)
+    settings = ProgramSettings.from_mapping(cfg.program, cfg.seed)
+    again = program_ensemble(
+        job_members(store, ens), v.system, v.objective, settings, "lcb", cfg.program.kappa
+    )
+    assert again.u_star == pytest.approx(prog["u_star"], abs=1e-9)
     figs = {a.path for a in client.list_artifacts(ens.info.run_id, "figures")}
     assert "figures/ensemble_landscape.png" in figs
 

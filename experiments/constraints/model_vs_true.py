@@ -8,15 +8,12 @@ constrained or swept program's u* lands where it does).
 from __future__ import annotations
 
 import sys
-import tempfile
-from pathlib import Path
 
 import mlflow
 import numpy as np
-import yaml
 from hydra.utils import instantiate
 
-from ssprog.models.serialize import load_model
+from ssprog.comparison import job_config, job_model
 from ssprog.programming.steady_state import SteadyStateMap
 from ssprog.verification import true_steady_state
 
@@ -25,11 +22,8 @@ def main(uri: str, run_name: str, u1: float = 10.0, u0_max: float = 3.0) -> None
     client = mlflow.MlflowClient(uri)
     exp = client.get_experiment_by_name("ssprog").experiment_id
     (run,) = client.search_runs([exp], f"attributes.run_name = '{run_name}'")
-    with tempfile.TemporaryDirectory() as tmp:
-        model = load_model(client.download_artifacts(run.info.run_id, "model/koopman.pt", tmp))
-        path = client.download_artifacts(run.info.run_id, "config.yaml", tmp)
-        cfg = yaml.safe_load(Path(path).read_text())
-    system = instantiate(cfg["system"])
+    model = job_model(uri, run.info.run_id)
+    system = instantiate(job_config(uri, run.info.run_id).system)
     u0 = np.linspace(0.0, u0_max, 13)
     U = np.stack([u0, np.full_like(u0, u1)], -1)
     pred = SteadyStateMap(model).numpy(U)

@@ -1,5 +1,6 @@
 """Program the members of logged ensemble runs again under each robust rule (no retraining) and
-verify every u* on the true ODE: which rule would have chosen well, seed by seed.
+verify every u* on the true ODE: which rule would have chosen well, seed by seed. Each run is
+programmed with the config it logged (its experiment preset, ``program.refused_members``, ...).
 
     python experiments/ensembles/rules.py --tracking-uri sqlite:////tmp/ens/mlflow.db
         [--parent-name lcb-K5] [--all-parents] [--rules mean lcb:1 lcb:2 worst] [--out DIR]
@@ -17,7 +18,7 @@ from pathlib import Path
 import mlflow
 import pandas as pd
 
-from ssprog.comparison import compose_job, job_members
+from ssprog.comparison import job_config, job_members
 from ssprog.config.validate import validate
 from ssprog.optimum_cache import verify_job
 from ssprog.stages.ensemble import program_ensemble
@@ -62,7 +63,7 @@ def main() -> None:
     rows = []
     for run in children(args.tracking_uri, args.parent_name, args.all_parents):
         seed = int(run.data.params["seed"])
-        cfg = compose_job([f"seed={seed}", f"model.ensemble={run.data.params['model.ensemble']}"])
+        cfg = job_config(args.tracking_uri, run.info.run_id)  # the run's own settings
         v = validate(cfg)
         models = job_members(args.tracking_uri, run)
         for spec in args.rules:

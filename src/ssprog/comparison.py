@@ -9,12 +9,13 @@ import dataclasses
 import tempfile
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import mlflow
 import numpy as np
 from hydra import compose, initialize_config_dir
 from hydra.core.global_hydra import GlobalHydra
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 
 from ssprog.conf import CONF_DIR
 from ssprog.config.validate import validate
@@ -100,6 +101,16 @@ def job_model(uri: str, run_id: str, member: int = 0) -> KoopmanModel:
             run_id=run_id, artifact_path=where, tracking_uri=uri, dst_path=tmp
         )
         return load_model(path)
+
+
+def job_config(uri: str, run_id: str) -> DictConfig:
+    """The resolved config a finished job logged (``config.yaml``): the settings it ran with,
+    whatever overrides composed them."""
+    with tempfile.TemporaryDirectory() as tmp:
+        path = mlflow.artifacts.download_artifacts(
+            run_id=run_id, artifact_path="config.yaml", tracking_uri=uri, dst_path=tmp
+        )
+        return OmegaConf.create(Path(path).read_text())
 
 
 def job_members(uri: str, run: mlflow.entities.Run) -> list[KoopmanModel]:
