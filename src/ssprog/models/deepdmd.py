@@ -366,10 +366,11 @@ class DeepKoopman(nn.Module):
     def rollout(self, z0: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
         """Predicted scaled states (B, T, n) for steps 1..T from z0 (B, n) under v (B, T, m)."""
         psi = self.psi_x(z0)
-        pu = self.psi_u(v)
         out = []
-        for k in range(v.shape[1]):
-            psi = self.step(psi, v[:, k], pu[:, k])
+        # unbind, not v[:, k]: one gradient buffer for the T slices instead of T zero-filled
+        # ones (the same values: each slice's gradient lands in its own place)
+        for vk, pk in zip(v.unbind(1), self.psi_u(v).unbind(1), strict=True):
+            psi = self.step(psi, vk, pk)
             out.append(psi[..., : self.n_states])
         return torch.stack(out, dim=1)
 
@@ -411,12 +412,14 @@ class DeepKoopman(nn.Module):
         """`rollout` from the lifted state psi (B, nL) with psi_u(v) ``pu`` (B, T, mL) given;
         ``drive``: Ku psi_u (B, T, nL) of the additive form, if computed (one matmul, not T)."""
         out = []
-        for k in range(v.shape[1]):
-            if drive is None:
-                psi = self.step(psi, v[:, k], pu[:, k])
-            else:
-                psi = psi @ self.Kx.T + drive[:, k]
-            out.append(psi[..., : self.n_states])
+        if drive is None:
+            for vk, pk in zip(v.unbind(1), pu.unbind(1), strict=True):
+                psi = self.step(psi, vk, pk)
+                out.append(psi[..., : self.n_states])
+        else:
+            for dk in drive.unbind(1):
+                psi = psi @ self.Kx.T + dk
+                out.append(psi[..., : self.n_states])
         return torch.stack(out, dim=1)
 
     def loss(

@@ -241,10 +241,12 @@ class GroupedDeepKoopman(nn.Module):
         """States (K, B, H, n) from lifted psi0 (K, B, nL) under Ku psi_u terms (K, B, H, nL)
         (``sep_ux``: and the lifted inputs pu (K, B, H, mL) of its mixed term)."""
         psi, out, KxT = psi0, [], self.Kx.mT
-        for k in range(drive.shape[2]):
-            nxt = torch.bmm(psi, KxT) + drive[:, :, k]
-            if self.Kxu is not None:
-                nxt = nxt + self.mixed_term(psi[:, :, None], pu[:, :, k : k + 1])[:, :, 0]
+        # unbind, not drive[:, :, k]: one gradient buffer for the H slices, not H zero-filled
+        pus = pu.unbind(2) if self.Kxu is not None else [None] * drive.shape[2]
+        for dk, pk in zip(drive.unbind(2), pus, strict=True):
+            nxt = torch.bmm(psi, KxT) + dk
+            if pk is not None:
+                nxt = nxt + self.mixed_term(psi[:, :, None], pk[:, :, None])[:, :, 0]
             psi = self._conserved(nxt, psi)
             out.append(psi[..., : self.n_states])
         return torch.stack(out, 2)
