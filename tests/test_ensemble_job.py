@@ -180,4 +180,6 @@ def test_trust_names_its_reasons():
     assert t.verdict == "doubtful" and t.metrics["u_star_trust_ok"] == 0
     assert "30.0% of its mean" in t.tag() and "40% of the members" in t.tag()
     fine = _programmed(robust=members, u_star_interval_rel_width=0.01, u_star_members_agree=1)
-    assert u_star_trust(fine, 0.05, 0.6).tag() == "ok"
+    tag = u_star_trust(fine, 0.05, 0.6).tag()
+    assert tag.startswith("ok: the members agree (interval 1.0% of its mean, 100% find this u*)")
+    assert "bias they all share" in tag  # ok is agreement, not a check against the truth

@@ -251,7 +251,8 @@ class Trust:
 def u_star_trust(programmed: Programmed, max_rel_width: float, min_agree: float) -> Trust:
     """Doubtful where the members' interval at u* is wider than ``max_rel_width`` of its mean
     or fewer than ``min_agree`` of the members find (about) the same u*; one model cannot
-    tell (``unknown``). u* outside the training inputs' hull is named either way."""
+    tell (``unknown``). ``ok`` says that the members agree, in those words: it cannot see a
+    bias they share. u* outside the training inputs' hull is named either way."""
     s = programmed.solution
     reasons, metrics = [], {}
     outside = bool(s.get("u_star_outside_training_hull", 0.0))
@@ -270,7 +271,12 @@ def u_star_trust(programmed: Programmed, max_rel_width: float, min_agree: float)
             reasons.append(f"members' interval at u* is {width:.1%} of its mean")
         if agree < min_agree:
             reasons.append(f"{agree:.0%} of the members find this u*")
-        verdict = "ok" if metrics["u_star_trust_ok"] else "doubtful"
+        verdict = "ok" if ok else "doubtful"
+        if ok:  # what ok measures, and what it cannot (held-out seed 8: 4.9% regret, ok)
+            reasons.append(
+                f"the members agree (interval {width:.1%} of its mean, {agree:.0%} find this "
+                "u*), which a bias they all share would not change"
+            )
     if outside:
         reasons.append("u* lies outside the training inputs' hull")
     return Trust(verdict, reasons, metrics)
