@@ -44,9 +44,8 @@ def children(uri: str, parent_name: str, every: bool = False) -> list[mlflow.ent
 
 def regret_under(rule: str, kappa: float, models, cfg, v) -> dict:
     """u* of ``rule`` over the members and its true regret."""
-    programmed = program_ensemble(
-        models, v.system, v.objective, ProgramSettings.from_mapping(cfg.program), rule, kappa
-    )
+    settings_p = ProgramSettings.from_mapping(cfg.program, cfg.seed)  # as the job did
+    programmed = program_ensemble(models, v.system, v.objective, settings_p, rule, kappa)
     settings = VerifySettings.from_mapping({**cfg.program.verify, "n_random": 0})
     verified = verify_job(cfg, v.system, v.objective, programmed, settings)
     return {"u_star": [round(float(u), 4) for u in programmed.u_star], "regret": verified.regret}
@@ -62,8 +61,8 @@ def main() -> None:
     args = ap.parse_args()
     rows = []
     for run in children(args.tracking_uri, args.parent_name, args.all_parents):
-        seed = int(run.data.params["seed"])
         cfg = job_config(args.tracking_uri, run.info.run_id)  # the run's own settings
+        seed = cfg.seed
         v = validate(cfg)
         models = job_members(args.tracking_uri, run)
         for spec in args.rules:

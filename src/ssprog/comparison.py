@@ -7,9 +7,10 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import tempfile
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TypeVar
 
 import mlflow
 import numpy as np
@@ -29,6 +30,8 @@ from ssprog.stages.program import Programmed, ProgramSettings, program_model
 from ssprog.stages.verify import Verified, VerifySettings
 from ssprog.systems.base import System
 from ssprog.tracking import ensure_experiment, resolve_tracking_uri
+
+T = TypeVar("T")
 
 
 def compose_job(overrides: Sequence[str]) -> DictConfig:
@@ -92,25 +95,29 @@ def parent_run(
     client.set_terminated(pid, "FINISHED")
 
 
-def job_model(uri: str, run_id: str, member: int = 0) -> KoopmanModel:
-    """The `KoopmanModel` a finished job logged (``model/koopman.pt``; an ensemble's other
-    members: ``member=k``, ``model/member<k>/koopman.pt``)."""
-    where = "model/koopman.pt" if member == 0 else f"model/member{member}/koopman.pt"
+def _read_artifact(uri: str, run_id: str, where: str, read: Callable[[str], T]) -> T:
+    """``read`` applied to the artifact ``where`` of run ``run_id``, downloaded into a
+    temporary folder that is gone afterwards."""
     with tempfile.TemporaryDirectory() as tmp:
         path = mlflow.artifacts.download_artifacts(
             run_id=run_id, artifact_path=where, tracking_uri=uri, dst_path=tmp
         )
-        return load_model(path)
+        return read(path)
+
+
+def job_model(uri: str, run_id: str, member: int = 0) -> KoopmanModel:
+    """The `KoopmanModel` a finished job logged (``model/koopman.pt``; an ensemble's other
+    members: ``member=k``, ``model/member<k>/koopman.pt``)."""
+    where = "model/koopman.pt" if member == 0 else f"model/member{member}/koopman.pt"
+    return _read_artifact(uri, run_id, where, load_model)
 
 
 def job_config(uri: str, run_id: str) -> DictConfig:
     """The resolved config a finished job logged (``config.yaml``): the settings it ran with,
     whatever overrides composed them."""
-    with tempfile.TemporaryDirectory() as tmp:
-        path = mlflow.artifacts.download_artifacts(
-            run_id=run_id, artifact_path="config.yaml", tracking_uri=uri, dst_path=tmp
-        )
-        return OmegaConf.create(Path(path).read_text())
+    return _read_artifact(
+        uri, run_id, "config.yaml", lambda path: OmegaConf.create(Path(path).read_text())
+    )
 
 
 def job_members(uri: str, run: mlflow.entities.Run) -> list[KoopmanModel]:
