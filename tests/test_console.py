@@ -20,6 +20,7 @@ from ssprog.config.validate import ConfigError, validate
 from ssprog.pipeline import run_job
 from ssprog.programming.objectives import TargetState
 from ssprog.programming.solve import ProgramResult
+from ssprog.quiet import quiet_third_party
 from ssprog.recorder import programming_report, summary_lines, summary_text, ui_links
 from ssprog.simulate import SteadyStateResult
 from ssprog.stages.ensemble import Trust
@@ -103,6 +104,27 @@ def test_lightning_tip_and_accelerator_lines_are_dropped():
         logger.removeHandler(handler)
         logger.setLevel(old)
     assert seen == ["`Trainer.fit` stopped: `max_epochs=3` reached."]
+
+
+@pytest.mark.parametrize("users", [None, "true"])
+def test_mlflow_download_bars_are_off_unless_the_user_turns_them_on(
+    users, store, tmp_path, monkeypatch, capsys
+):
+    monkeypatch.delenv("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", raising=False)
+    if users is not None:
+        monkeypatch.setenv("MLFLOW_ENABLE_ARTIFACTS_PROGRESS_BAR", users)
+    quiet_third_party()
+    client = mlflow.MlflowClient(store)
+    exp = client.create_experiment("bars", artifact_location=(tmp_path / "art").as_uri())
+    run = client.create_run(exp).info.run_id
+    (tmp_path / "a.txt").write_text("x")
+    client.log_artifact(run, str(tmp_path / "a.txt"))
+    capsys.readouterr()
+    mlflow.artifacts.download_artifacts(
+        run_id=run, artifact_path="a.txt", dst_path=str(tmp_path / "got"), tracking_uri=store
+    )
+    shown = "Downloading artifacts" in capsys.readouterr().err
+    assert shown == (users == "true")
 
 
 # plausibility of the predicted steady state

@@ -3,9 +3,7 @@ user's own folder given with ``--config-dir DIR``)."""
 
 from __future__ import annotations
 
-import logging
 import sys
-import warnings
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
@@ -15,6 +13,7 @@ from omegaconf import DictConfig
 from ssprog.conf import CONF_DIR, CONF_PATH
 from ssprog.config.precheck import first_error, one_line
 from ssprog.config.schema import register
+from ssprog.quiet import quiet_third_party
 
 register()
 
@@ -28,8 +27,7 @@ def _app(cfg: DictConfig) -> float:
     from ssprog.sweeps.reuse import cache_from_env
     from ssprog.sweeps.tags import hydra_job_tags
 
-    logging.getLogger("lightning.pytorch").propagate = False  # it has its own handler
-    warnings.filterwarnings("ignore", message=".*LeafSpec.*")
+    quiet_third_party()
     multirun = HydraConfig.get().mode == RunMode.MULTIRUN
     reuse = cache_from_env() if multirun else None  # sweeps over objectives: one fit per config
     try:

@@ -3,9 +3,7 @@ the ``loop`` group selected (``loop=default`` unless the command line chooses an
 
 from __future__ import annotations
 
-import logging
 import sys
-import warnings
 
 import hydra
 from omegaconf import DictConfig
@@ -13,6 +11,7 @@ from omegaconf import DictConfig
 from ssprog.conf import CONF_PATH
 from ssprog.config.precheck import one_line
 from ssprog.config.schema import register
+from ssprog.quiet import quiet_third_party
 
 register()
 
@@ -22,8 +21,7 @@ def _app(cfg: DictConfig) -> None:
     from ssprog.config.validate import ConfigError
     from ssprog.loop.run import run_loop
 
-    logging.getLogger("lightning.pytorch").propagate = False  # it has its own handler
-    warnings.filterwarnings("ignore", message=".*LeafSpec.*")
+    quiet_third_party()
     try:
         result = run_loop(cfg)
     except (ConfigError, ConnectionError) as err:

@@ -7,7 +7,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import qmc
 
 #: design choices: ``auto`` is ``grid`` for m <= `GRID_MAX_INPUTS`, ``sobol`` above
 DESIGNS = ("auto", "grid", "sobol")
@@ -39,6 +38,8 @@ def sobol_points(bounds: Sequence[tuple[float, float]], n: int, seed: int) -> np
     scaled to the box, shape (n, m)."""
     if not is_power_of_two(n):
         raise ValueError(f"a Sobol design needs a power of two points, got {n}")
+    from scipy.stats import qmc  # here: scipy.stats takes ~0.4 s to import, grids never need it
+
     lo, hi = np.array(bounds, float).T
     pts = qmc.Sobol(len(lo), scramble=True, seed=seed).random_base2(int(n).bit_length() - 1)
     return lo + pts * (hi - lo)  # qmc.scale refuses degenerate (fixed) inputs, lo == hi

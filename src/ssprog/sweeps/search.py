@@ -46,6 +46,7 @@ from optuna.trial import FrozenTrial, TrialState
 
 from ssprog.conf import CONF_PATH
 from ssprog.config.validate import ConfigError, validate
+from ssprog.quiet import quiet_third_party
 from ssprog.sweeps import tags as T
 from ssprog.sweeps.parent import reopen, start_parent
 from ssprog.sweeps.report import report_parent
@@ -476,7 +477,7 @@ def _is_search_override(o: str) -> bool:
 
 @hydra.main(version_base="1.3", config_path=CONF_PATH, config_name="config")
 def _app(cfg: DictConfig) -> None:
-    logging.getLogger("lightning.pytorch").propagate = False  # it has its own handler
+    quiet_third_party()
     warnings.filterwarnings("ignore", category=optuna.exceptions.ExperimentalWarning)
     if cfg.search is None:
         print(
