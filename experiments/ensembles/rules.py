@@ -5,6 +5,10 @@ programmed with the config it logged (its experiment preset, ``program.refused_m
     python experiments/ensembles/rules.py --tracking-uri sqlite:////tmp/ens/mlflow.db
         [--parent-name lcb-K5] [--all-parents] [--rules mean lcb:1 lcb:2 worst] [--out DIR]
 
+A rule ``members:RULE[:KAPPA]`` (e.g. ``members:lcb:1``) does not solve the robust program: it
+takes the member's own u* that scores best under RULE over all the members' predictions there
+(its regret is that member's, as the job verified it).
+
 Reads the children of the latest parent run of that name in experiment ``ensembles``
 (written by ``run.py``; ``--all-parents``: of every such parent, e.g. one ``run.py`` per seed);
 prints and writes ``rules.csv`` / ``rules.md``.
@@ -16,12 +20,15 @@ import argparse
 from pathlib import Path
 
 import mlflow
+import numpy as np
 import pandas as pd
+import torch
 
 from ssprog.comparison import job_config, job_members
 from ssprog.config.validate import validate
 from ssprog.optimum_cache import verify_job
-from ssprog.stages.ensemble import program_ensemble
+from ssprog.programming.robust import aggregate
+from ssprog.stages.ensemble import member_maps, program_ensemble
 from ssprog.stages.program import ProgramSettings
 from ssprog.stages.verify import VerifySettings
 
@@ -51,6 +58,20 @@ def regret_under(rule: str, kappa: float, models, cfg, v) -> dict:
     return {"u_star": [round(float(u), 4) for u in programmed.u_star], "regret": verified.regret}
 
 
+def regret_among_members(rule: str, kappa: float, models, cfg, v, run) -> dict:
+    """The member's own u* that scores best under ``rule`` over every member's predicted
+    objective there, and that member's verified regret (``member<k>_regret`` of the run)."""
+    settings_p = ProgramSettings.from_mapping(cfg.program, cfg.seed)
+    ens, kept, _ = member_maps(models, v.system, settings_p)
+    robust = program_ensemble(models, v.system, v.objective, settings_p, "mean", 1.0).robust
+    J = torch.as_tensor(v.objective.value(ens.numpy(robust.member_u_star)))  # (members, cands)
+    score = aggregate(J, rule, kappa, v.objective.sense)
+    best = int(score.argmax() if v.objective.sense == "max" else score.argmin())
+    u = robust.member_u_star[best]
+    regret = run.data.metrics[f"member{kept[best]}_regret"]
+    return {"u_star": [round(float(x), 4) for x in np.asarray(u)], "regret": regret}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tracking-uri", required=True)
@@ -66,8 +87,12 @@ def main() -> None:
         v = validate(cfg)
         models = job_members(args.tracking_uri, run)
         for spec in args.rules:
-            rule, _, kappa = spec.partition(":")
-            res = regret_under(rule, float(kappa or 1.0), models, cfg, v)
+            among = spec.startswith("members:")
+            rule, _, kappa = spec.removeprefix("members:").partition(":")
+            if among:
+                res = regret_among_members(rule, float(kappa or 1.0), models, cfg, v, run)
+            else:
+                res = regret_under(rule, float(kappa or 1.0), models, cfg, v)
             rows.append({"seed": seed, "rule": spec, **res})
     df = pd.DataFrame(rows).sort_values(["rule", "seed"])
     out = Path(args.out)
