@@ -28,6 +28,7 @@ from ssprog.comparison import job_config, job_members
 from ssprog.config.validate import validate
 from ssprog.optimum_cache import verify_job
 from ssprog.programming.robust import aggregate
+from ssprog.quiet import quiet_third_party
 from ssprog.stages.ensemble import member_maps, program_ensemble
 from ssprog.stages.program import ProgramSettings
 from ssprog.stages.verify import VerifySettings
@@ -80,6 +81,7 @@ def main() -> None:
     ap.add_argument("--rules", nargs="+", default=["mean", "lcb:1", "lcb:2", "worst"])
     ap.add_argument("--out", default="ensembles_out")
     args = ap.parse_args()
+    quiet_third_party()  # one download bar per member otherwise
     rows = []
     for run in children(args.tracking_uri, args.parent_name, args.all_parents):
         cfg = job_config(args.tracking_uri, run.info.run_id)  # the run's own settings
