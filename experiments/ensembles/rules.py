@@ -29,7 +29,7 @@ from ssprog.config.validate import validate
 from ssprog.optimum_cache import verify_job
 from ssprog.programming.robust import aggregate
 from ssprog.quiet import quiet_third_party
-from ssprog.stages.ensemble import member_maps, program_ensemble
+from ssprog.stages.ensemble import program_ensemble
 from ssprog.stages.program import ProgramSettings
 from ssprog.stages.verify import VerifySettings
 
@@ -63,13 +63,13 @@ def regret_among_members(rule: str, kappa: float, models, cfg, v, run) -> dict:
     """The member's own u* that scores best under ``rule`` over every member's predicted
     objective there, and that member's verified regret (``member<k>_regret`` of the run)."""
     settings_p = ProgramSettings.from_mapping(cfg.program, cfg.seed)
-    ens, kept, _ = member_maps(models, v.system, settings_p)
-    robust = program_ensemble(models, v.system, v.objective, settings_p, "mean", 1.0).robust
+    programmed = program_ensemble(models, v.system, v.objective, settings_p, "mean", 1.0)
+    robust, ens = programmed.robust, programmed.ss_map.ensemble  # the programmed members
     J = torch.as_tensor(v.objective.value(ens.numpy(robust.member_u_star)))  # (members, cands)
     score = aggregate(J, rule, kappa, v.objective.sense)
     best = int(score.argmax() if v.objective.sense == "max" else score.argmin())
     u = robust.member_u_star[best]
-    regret = run.data.metrics[f"member{kept[best]}_regret"]
+    regret = run.data.metrics[f"member{robust.members[best]}_regret"]
     return {"u_star": [round(float(x), 4) for x in np.asarray(u)], "regret": regret}
 
 
